@@ -1,0 +1,351 @@
+//! Wire types of `POST /predict` (and the `predict` CLI): the request, its validation into
+//! trusted values, and the response. `openapi.yaml` describes the same shapes.
+
+use crate::error::{Error, Result};
+use crate::sampler::{Redraws, SamplerOptions, StepSummary};
+use crate::scene::{Scene, SceneInput, SceneLimits};
+use serde::{Deserialize, Serialize};
+
+/// Limits on what one request may ask for; configurable on the command line.
+#[derive(Debug, Clone, Copy)]
+pub struct RequestLimits {
+    /// Scene limits (vehicles, lanes).
+    pub scene: SceneLimits,
+    /// Most targets per request.
+    pub max_targets: usize,
+    /// Most samples N_s per target.
+    pub max_samples: usize,
+    /// Longest horizon (s).
+    pub max_horizon: f64,
+}
+
+impl Default for RequestLimits {
+    fn default() -> Self {
+        RequestLimits { scene: SceneLimits::default(), max_targets: 32, max_samples: 1024, max_horizon: 8.0 }
+    }
+}
+
+/// Which per-step fields a returned trajectory carries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Field {
+    /// Lateral position.
+    X,
+    /// Longitudinal position.
+    Y,
+    /// Speed.
+    Speed,
+}
+
+/// What comes back, so a caller pays only for what it reads.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OutputOptions {
+    /// Trajectories returned per area (the first ones drawn); `null` returns all, 0 none.
+    pub samples_per_area: Option<usize>,
+    /// Per-step fields of returned trajectories.
+    pub fields: Vec<Field>,
+    /// Whether trajectories include the reference vehicle.
+    pub include_reference: bool,
+    /// Whether each area carries the per-step mean and covariance of P's position.
+    pub summaries: bool,
+}
+
+impl Default for OutputOptions {
+    fn default() -> Self {
+        OutputOptions {
+            samples_per_area: None,
+            fields: vec![Field::X, Field::Y, Field::Speed],
+            include_reference: true,
+            summaries: true,
+        }
+    }
+}
+
+/// Body of `POST /predict`.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct PredictRequest {
+    /// The scene snapshot.
+    pub scene: SceneInput,
+    /// Vehicles to predict; every vehicle when absent.
+    #[serde(default)]
+    pub targets: Option<Vec<u64>>,
+    /// Samples N_s per target.
+    #[serde(default = "default_samples")]
+    pub samples: usize,
+    /// Prediction horizon (s).
+    #[serde(default = "default_horizon")]
+    pub horizon: f64,
+    /// Seed; the same seed gives the same response. Drawn at random when absent (and reported).
+    #[serde(default)]
+    pub seed: Option<u64>,
+    /// Algorithm 1 options.
+    #[serde(default)]
+    pub sampler: SamplerOptions,
+    /// Response shaping.
+    #[serde(default)]
+    pub output: OutputOptions,
+}
+
+fn default_samples() -> usize {
+    128
+}
+fn default_horizon() -> f64 {
+    4.0
+}
+
+/// A request after validation.
+#[derive(Debug, Clone)]
+pub struct ValidRequest {
+    /// The scene.
+    pub scene: Scene,
+    /// Target ids, in request order.
+    pub targets: Vec<u64>,
+    /// N_s.
+    pub samples: usize,
+    /// Horizon in steps of 0.1 s.
+    pub horizon_steps: usize,
+    /// Seed used.
+    pub seed: u64,
+    /// Sampler options.
+    pub sampler: SamplerOptions,
+    /// Output options.
+    pub output: OutputOptions,
+}
+
+impl PredictRequest {
+    /// Parses a JSON body, naming the offending field on failure.
+    pub fn from_json(body: &[u8]) -> Result<PredictRequest> {
+        let de = &mut serde_json::Deserializer::from_slice(body);
+        serde_path_to_error::deserialize(de).map_err(|e| {
+            let path = e.path().to_string();
+            let inner = e.into_inner();
+            match inner.classify() {
+                serde_json::error::Category::Data => Error::field(
+                    if path == "." { "body".to_string() } else { path },
+                    strip_position(&inner.to_string()),
+                ),
+                _ => Error::MalformedJson { line: inner.line(), column: inner.column(), reason: strip_position(&inner.to_string()) },
+            }
+        })
+    }
+
+    /// Checks everything against the limits and the scene.
+    pub fn validate(self, limits: &RequestLimits) -> Result<ValidRequest> {
+        let scene = Scene::validate(self.scene, &limits.scene)?;
+        let targets = match self.targets {
+            None => scene.vehicles.iter().map(|v| v.id).collect::<Vec<_>>(),
+            Some(t) => {
+                if t.is_empty() {
+                    return Err(Error::field("targets", "must name at least one vehicle (omit it to predict every vehicle)"));
+                }
+                let mut seen = std::collections::HashSet::new();
+                for (i, id) in t.iter().enumerate() {
+                    if scene.get(*id).is_none() {
+                        return Err(Error::field(format!("targets[{i}]"), format!("no vehicle with id {id} in the scene")));
+                    }
+                    if !seen.insert(*id) {
+                        return Err(Error::field(format!("targets[{i}]"), format!("vehicle {id} is listed twice")));
+                    }
+                }
+                t
+            }
+        };
+        if targets.len() > limits.max_targets {
+            return Err(Error::limit("targets", format!("at most {} targets per request, got {}", limits.max_targets, targets.len())));
+        }
+        if self.samples == 0 || self.samples > limits.max_samples {
+            return Err(Error::limit("samples", format!("must be between 1 and {}, got {}", limits.max_samples, self.samples)));
+        }
+        if !self.horizon.is_finite() || self.horizon < 0.1 || self.horizon > limits.max_horizon {
+            return Err(Error::limit("horizon", format!("must be between 0.1 and {} s, got {}", limits.max_horizon, self.horizon)));
+        }
+        let s = &self.sampler;
+        let checks: [(&str, bool, &str); 8] = [
+            ("sampler.min_weight", (0.0..1.0).contains(&s.min_weight), "must be in [0, 1)"),
+            ("sampler.final_density_epsilon", s.final_density_epsilon.is_finite() && s.final_density_epsilon >= 0.0, "must be a finite number >= 0"),
+            ("sampler.max_step_redraws", s.max_step_redraws <= 100, "must be at most 100"),
+            ("sampler.max_sample_redraws", s.max_sample_redraws <= 20, "must be at most 20"),
+            ("sampler.max_ttlc_redraws", s.max_ttlc_redraws <= 100, "must be at most 100"),
+            ("sampler.max_ttlc", s.max_ttlc.is_finite() && s.max_ttlc >= 0.1 && s.max_ttlc <= 30.0, "must be between 0.1 and 30 s"),
+            ("sampler.limits.max_accel", s.limits.max_accel.is_finite() && s.limits.max_accel > 0.0 && s.limits.max_accel <= 20.0, "must be in (0, 20] m/s^2"),
+            ("sampler.limits.max_decel", s.limits.max_decel.is_finite() && s.limits.max_decel > 0.0 && s.limits.max_decel <= 20.0, "must be in (0, 20] m/s^2"),
+        ];
+        for (field, ok, reason) in checks {
+            if !ok {
+                return Err(Error::field(field, reason));
+            }
+        }
+        let l = s.limits.max_lateral_speed;
+        if !(l.is_finite() && l > 0.0 && l <= 10.0) {
+            return Err(Error::field("sampler.limits.max_lateral_speed", "must be in (0, 10] m/s"));
+        }
+        Ok(ValidRequest {
+            scene,
+            targets,
+            samples: self.samples,
+            horizon_steps: (self.horizon * crate::sampler::SAMPLING_RATE_HZ).round() as usize,
+            seed: self.seed.unwrap_or_else(rand::random),
+            sampler: self.sampler,
+            output: self.output,
+        })
+    }
+}
+
+/// serde_json appends " at line L column C" to its messages; the JSON error body carries the
+/// position separately, so it is cut off here.
+fn strip_position(msg: &str) -> String {
+    match msg.rfind(" at line ") {
+        Some(i) => msg[..i].to_string(),
+        None => msg.to_string(),
+    }
+}
+
+/// A vehicle's per-step track in a returned sample; absent fields were not asked for.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct Track {
+    /// Lateral positions (m).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub x: Option<Vec<f32>>,
+    /// Longitudinal front positions (m).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub y: Option<Vec<f32>>,
+    /// Speeds (m/s).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub speed: Option<Vec<f32>>,
+}
+
+/// One returned joint trajectory; point k is at t = (k + 1) * dt.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct Sample {
+    /// Sampled time to lane change T (s).
+    pub ttlc: f32,
+    /// Whether the crossing falls inside the horizon (the track ends there).
+    pub reached: bool,
+    /// The predicted vehicle.
+    pub pred: Track,
+    /// The reference vehicle.
+    #[serde(rename = "ref", skip_serializing_if = "Option::is_none")]
+    pub reference: Option<Track>,
+}
+
+/// Summary of a 1-D mixture.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct Distribution1 {
+    /// Mixture mean.
+    pub mean: f64,
+    /// Mixture standard deviation.
+    pub std: f64,
+    /// 10 %, 50 % and 90 % quantiles.
+    pub quantiles: [f64; 3],
+    /// Components (alpha, mu, sigma).
+    pub components: Vec<crate::gmm::Component1>,
+}
+
+impl From<&crate::gmm::Gmm1> for Distribution1 {
+    fn from(g: &crate::gmm::Gmm1) -> Self {
+        Distribution1 {
+            mean: g.mean(),
+            std: g.std(),
+            quantiles: [g.quantile(0.1), g.quantile(0.5), g.quantile(0.9)],
+            components: g.components.clone(),
+        }
+    }
+}
+
+/// The reference vehicle of an area.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct Reference {
+    /// Its id; `null` for a virtual vehicle standing for an open gap.
+    pub id: Option<u64>,
+    /// Whether it is virtual.
+    #[serde(rename = "virtual")]
+    pub is_virtual: bool,
+    /// Lateral centre (m).
+    pub x: f64,
+    /// Front position (m).
+    pub y: f64,
+    /// Speed (m/s).
+    pub speed: f64,
+}
+
+/// Redraw counters as reported (see [`Redraws`]).
+pub type RedrawCounts = Redraws;
+
+/// One insertion area of one target.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct AreaPrediction {
+    /// Paper's area number, 1..=5.
+    pub area: u8,
+    /// Area name.
+    pub name: String,
+    /// Motion model.
+    pub model: String,
+    /// Whether the area exists; a masked area has weight 0 and nothing else.
+    pub exists: bool,
+    /// Why a masked area does not exist.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub reason: Option<String>,
+    /// SIMP weight w_a.
+    pub weight: f64,
+    /// Samples drawn, n_a.
+    pub n_samples: usize,
+    /// The reference vehicle.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub reference: Option<Reference>,
+    /// TTLC distribution: marginal of y_t (s).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ttlc: Option<Distribution1>,
+    /// Destination distribution: marginal of y_s, P's front relative to the reference's (m).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub destination: Option<Distribution1>,
+    /// The full 2-D mixture over [y_s, y_t].
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub gmm: Option<Vec<crate::gmm::Component2>>,
+    /// Redraws while sampling this area.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub redraws: Option<RedrawCounts>,
+    /// Per-step mean and covariance of P's position.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub summary: Option<StepSummary>,
+    /// Returned samples.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub samples: Option<Vec<Sample>>,
+}
+
+/// Everything about one target.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct TargetPrediction {
+    /// Vehicle id.
+    pub id: u64,
+    /// Its lane.
+    pub lane: u32,
+    /// The five areas, in area order.
+    pub areas: Vec<AreaPrediction>,
+    /// Redraws over all areas.
+    pub redraws: RedrawCounts,
+}
+
+/// Body of a successful `POST /predict`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct PredictResponse {
+    /// Model version from the manifest.
+    pub model_version: String,
+    /// Feature schema version.
+    pub schema_version: u32,
+    /// Seed used.
+    pub seed: u64,
+    /// Step of every trajectory (s).
+    pub dt: f64,
+    /// Horizon (s).
+    pub horizon: f64,
+    /// Samples per target.
+    pub samples: usize,
+    /// One entry per target, in request order.
+    pub predictions: Vec<TargetPrediction>,
+    /// Redraws over the whole request.
+    pub redraws: RedrawCounts,
+    /// Time spent computing (ms), excluding JSON encoding.
+    pub compute_ms: f64,
+}

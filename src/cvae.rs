@@ -1,0 +1,70 @@
+//! The lower module's motion models (paper Section II-B): CVAE decoders for yield, pass, keep
+//! and the pass-without-time ablation. The service runs only the decoder: it draws
+//! z ~ N(0, I) itself and feeds the condition (s_t, o_t, T_j) built by `features`.
+
+use crate::areas::MotionModel;
+use crate::error::{Error, Result};
+use crate::features::{self, N_ACTION, N_LATENT};
+use crate::models::{DecoderSpec, OnnxModel};
+use std::path::Path;
+use tract_onnx::prelude::TypedSimpleState;
+
+/// A loaded decoder.
+#[derive(Debug)]
+pub struct Decoder {
+    model: OnnxModel,
+    kind: MotionModel,
+    cond_len: usize,
+}
+
+impl Decoder {
+    /// Loads the decoder of motion model `kind` as the manifest describes it.
+    pub fn load(dir: &Path, kind: MotionModel, spec: &DecoderSpec) -> Result<Decoder> {
+        let cond_len = features::condition_len(kind);
+        if spec.latent_dim != N_LATENT {
+            return Err(Error::Model(format!("{}: latent_dim {} != {N_LATENT}", kind.name(), spec.latent_dim)));
+        }
+        let model = OnnxModel::load(
+            &dir.join(&spec.file),
+            &[(&spec.cond_input, cond_len), (&spec.z_input, N_LATENT)],
+            &spec.output,
+            N_ACTION,
+        )?;
+        Ok(Decoder { model, kind, cond_len })
+    }
+
+    /// The motion model this decoder implements.
+    pub fn kind(&self) -> MotionModel {
+        self.kind
+    }
+
+    /// Length of the condition rows.
+    pub fn cond_len(&self) -> usize {
+        self.cond_len
+    }
+
+    /// A reusable session (one tract state) for a worker.
+    pub fn session(&self) -> Result<DecoderSession<'_>> {
+        Ok(DecoderSession { decoder: self, state: self.model.state()?, calls: 0 })
+    }
+}
+
+/// One worker's handle on a decoder: owns a tract state and counts calls.
+pub struct DecoderSession<'a> {
+    decoder: &'a Decoder,
+    state: TypedSimpleState,
+    calls: u64,
+}
+
+impl DecoderSession<'_> {
+    /// Decodes `n` actions from `n` condition rows and `n` latent rows (row-major).
+    pub fn decode(&mut self, n: usize, cond: &[f32], z: &[f32]) -> Result<Vec<f32>> {
+        self.calls += 1;
+        self.decoder.model.run(&mut self.state, n, &[cond, z])
+    }
+
+    /// Decoder calls made through this session.
+    pub fn calls(&self) -> u64 {
+        self.calls
+    }
+}

@@ -1,0 +1,110 @@
+//! The crate's error type. Every failure a request can reach is one of these variants;
+//! `server` maps them to HTTP status codes in exactly one place.
+
+use thiserror::Error;
+
+/// Everything that can go wrong between a request body and a response.
+#[derive(Debug, Error)]
+pub enum Error {
+    /// The body is not valid JSON (syntax, truncation, non-finite literals).
+    #[error("malformed JSON at line {line}, column {column}: {reason}")]
+    MalformedJson {
+        /// 1-based line of the first problem.
+        line: usize,
+        /// 1-based column of the first problem.
+        column: usize,
+        /// What the parser saw.
+        reason: String,
+    },
+    /// A field is present but wrong: type, range, consistency with the rest of the scene.
+    #[error("invalid field `{field}`: {reason}")]
+    InvalidField {
+        /// JSON path of the offending field, e.g. `scene.vehicles[3].x`.
+        field: String,
+        /// Why it was refused.
+        reason: String,
+    },
+    /// The request exceeds a configured limit (vehicles, targets, samples, horizon).
+    #[error("limit exceeded for `{field}`: {reason}")]
+    LimitExceeded {
+        /// The field whose limit was exceeded.
+        field: String,
+        /// The limit and the value seen.
+        reason: String,
+    },
+    /// The body is larger than the configured limit.
+    #[error("request body exceeds {limit} bytes")]
+    PayloadTooLarge {
+        /// The limit in bytes.
+        limit: usize,
+    },
+    /// Bounded concurrency is saturated; the caller should retry after a short wait.
+    #[error("server busy: {0} requests in flight")]
+    Overloaded(usize),
+    /// The request did not finish within the configured deadline.
+    #[error("request exceeded its deadline of {0} ms")]
+    DeadlineExceeded(u64),
+    /// Models are not loaded yet (or failed to load).
+    #[error("models not ready")]
+    NotReady,
+    /// The model directory or manifest is unusable.
+    #[error("model error: {0}")]
+    Model(String),
+    /// An inference call failed inside tract.
+    #[error("inference failed: {0}")]
+    Inference(String),
+    /// File or stream I/O.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file involved.
+        path: String,
+        /// The underlying error.
+        #[source]
+        source: std::io::Error,
+    },
+}
+
+impl Error {
+    /// Shorthand for an [`Error::InvalidField`].
+    pub fn field(field: impl Into<String>, reason: impl Into<String>) -> Self {
+        Error::InvalidField { field: field.into(), reason: reason.into() }
+    }
+
+    /// Shorthand for an [`Error::LimitExceeded`].
+    pub fn limit(field: impl Into<String>, reason: impl Into<String>) -> Self {
+        Error::LimitExceeded { field: field.into(), reason: reason.into() }
+    }
+
+    /// Machine-readable error kind, stable across releases (used in JSON error bodies).
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Error::MalformedJson { .. } => "malformed_json",
+            Error::InvalidField { .. } => "invalid_field",
+            Error::LimitExceeded { .. } => "limit_exceeded",
+            Error::PayloadTooLarge { .. } => "payload_too_large",
+            Error::Overloaded(_) => "overloaded",
+            Error::DeadlineExceeded(_) => "deadline_exceeded",
+            Error::NotReady => "not_ready",
+            Error::Model(_) => "model",
+            Error::Inference(_) => "inference",
+            Error::Io { .. } => "io",
+        }
+    }
+
+    /// The field the error is about, when there is one.
+    pub fn field_name(&self) -> Option<&str> {
+        match self {
+            Error::InvalidField { field, .. } | Error::LimitExceeded { field, .. } => Some(field),
+            _ => None,
+        }
+    }
+}
+
+impl From<tract_onnx::prelude::TractError> for Error {
+    fn from(e: tract_onnx::prelude::TractError) -> Self {
+        Error::Inference(format!("{e:#}"))
+    }
+}
+
+/// Result alias used across the crate.
+pub type Result<T> = std::result::Result<T, Error>;

@@ -1,0 +1,26 @@
+//! scenecast: probabilistic traffic scene prediction (Hu, Zhan, Tomizuka, ITSC 2018) as a service.
+//!
+//! The flow of one request, module by module:
+//! `scene` (validated snapshot) -> `areas` (insertion areas, reference vehicles) ->
+//! `features` (SIMP input, CVAE conditions; shared with dataset preparation) -> `simp` (area
+//! weights and GMMs, via `gmm`) -> `sampler` (Algorithm 1 over the `cvae` decoders, with
+//! `kinematics`) -> `api` (response), orchestrated by `predictor` and served by `server`.
+//! `models` loads the ONNX files and manifest; `modelgen` writes untrained models of the right
+//! shapes for tests.
+
+pub mod api;
+pub mod areas;
+pub mod cvae;
+pub mod error;
+pub mod features;
+pub mod gmm;
+pub mod kinematics;
+pub mod modelgen;
+pub mod models;
+pub mod predictor;
+pub mod sampler;
+pub mod scene;
+pub mod server;
+pub mod simp;
+
+pub use error::{Error, Result};

@@ -1,0 +1,79 @@
+//! Command line: `serve`, `predict`, and `synth-models`.
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+use scenecast::api::{PredictRequest, RequestLimits};
+use scenecast::models::ModelSet;
+use scenecast::predictor::Predictor;
+use scenecast::server::{self, ServeArgs};
+use std::path::PathBuf;
+use std::sync::Arc;
+
+/// Probabilistic traffic scene prediction service.
+#[derive(Parser)]
+#[command(version, about)]
+struct Cli {
+    /// Log as JSON lines instead of text.
+    #[arg(long, env = "SCENECAST_LOG_JSON", global = true)]
+    log_json: bool,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Serve the HTTP API.
+    Serve(ServeArgs),
+    /// Predict one request body (a scene file) and print the JSON the server would return.
+    Predict {
+        /// Request body as for POST /predict.
+        request: PathBuf,
+        /// Model directory.
+        #[arg(long, env = "SCENECAST_MODELS", default_value = "models")]
+        models: PathBuf,
+        /// Sampling worker threads (0 = one per core).
+        #[arg(long, default_value_t = 0)]
+        workers: usize,
+    },
+    /// Write untrained ONNX models of the right shapes (tests, benchmarks).
+    SynthModels {
+        /// Output directory.
+        #[arg(long)]
+        out: PathBuf,
+        /// Weight seed.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
+}
+
+fn main() -> anyhow::Result<()> {
+    let cli = Cli::parse();
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
+    let sub = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr);
+    if cli.log_json {
+        sub.json().init();
+    } else {
+        sub.init();
+    }
+    match cli.command {
+        Command::Serve(args) => {
+            let rt = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+            rt.block_on(server::serve(args))
+        }
+        Command::Predict { request, models, workers } => {
+            let body = std::fs::read(&request).with_context(|| format!("reading {}", request.display()))?;
+            let req = PredictRequest::from_json(&body)?.validate(&RequestLimits::default())?;
+            let set = ModelSet::load(&models)?;
+            let workers = if workers == 0 { std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1) } else { workers };
+            let p = Predictor::new(Arc::new(set), workers)?;
+            let resp = p.predict(&req)?;
+            println!("{}", serde_json::to_string(&resp)?);
+            Ok(())
+        }
+        Command::SynthModels { out, seed } => {
+            scenecast::modelgen::write_models(&out, &scenecast::modelgen::GenSpec { seed, ..Default::default() })?;
+            eprintln!("wrote untrained models to {}", out.display());
+            Ok(())
+        }
+    }
+}

@@ -1,0 +1,207 @@
+//! The model directory: `manifest.json` plus ONNX files, loaded and optimised once with tract.
+//!
+//! The manifest states the feature schema the models were trained on; [`ModelSet::load`]
+//! refuses a directory whose schema, feature names or condition layouts differ from this
+//! build's `features` module.
+
+use crate::areas::MotionModel;
+use crate::cvae::Decoder;
+use crate::error::{Error, Result};
+use crate::features::{self, SCHEMA_VERSION, SIMP_FEATURES};
+use crate::simp::Simp;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use tract_onnx::prelude::*;
+
+/// SIMP entry of the manifest.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct SimpSpec {
+    /// ONNX file, relative to the model directory.
+    pub file: String,
+    /// Input name (shape [N, n_features]).
+    pub input: String,
+    /// Output name (shape [N, n_areas + n_areas * n_components * 6]).
+    pub output: String,
+    /// Number of insertion areas (5 on a highway).
+    pub n_areas: usize,
+    /// Mixture components per area.
+    pub n_components: usize,
+}
+
+/// Decoder entry of the manifest.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct DecoderSpec {
+    /// ONNX file, relative to the model directory.
+    pub file: String,
+    /// Condition input name (shape [N, condition_len]).
+    pub cond_input: String,
+    /// Latent input name (shape [N, latent_dim]).
+    pub z_input: String,
+    /// Action output name (shape [N, 4]).
+    pub output: String,
+    /// Names of the condition entries, as written by `features::condition_names`.
+    pub condition_names: Vec<String>,
+    /// Latent dimension.
+    pub latent_dim: usize,
+}
+
+/// `models/manifest.json`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Manifest {
+    /// Feature schema version the models were trained with.
+    pub schema_version: u32,
+    /// Human-readable model version, reported in every response and in `/metrics`.
+    pub model_version: String,
+    /// False for the shape-only models made by `scenecast synth-models`.
+    pub trained: bool,
+    /// SIMP feature names, in input order.
+    pub feature_names: Vec<String>,
+    /// The upper module.
+    pub simp: SimpSpec,
+    /// Decoders by motion-model name (`yield`, `pass`, `keep`, optionally `pass_notime`).
+    pub decoders: BTreeMap<String, DecoderSpec>,
+    /// Anything else the trainer records (data summary and hash, seeds, held-out losses).
+    #[serde(default, flatten)]
+    pub extra: BTreeMap<String, serde_json::Value>,
+}
+
+impl Manifest {
+    /// Reads and parses a manifest file.
+    pub fn read(path: &Path) -> Result<Manifest> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::Io { path: path.display().to_string(), source: e })?;
+        serde_json::from_str(&text).map_err(|e| Error::Model(format!("{}: {e}", path.display())))
+    }
+
+    /// Checks the manifest against this build's feature definitions.
+    pub fn check_schema(&self) -> Result<()> {
+        if self.schema_version != SCHEMA_VERSION {
+            return Err(Error::Model(format!(
+                "models were trained with feature schema {} but this build uses schema {}",
+                self.schema_version, SCHEMA_VERSION
+            )));
+        }
+        if self.feature_names != *SIMP_FEATURES {
+            return Err(Error::Model("manifest feature_names differ from this build's SIMP features".into()));
+        }
+        for m in MotionModel::ALL {
+            if let Some(d) = self.decoders.get(m.name()) {
+                if d.condition_names != features::condition_names(m) {
+                    return Err(Error::Model(format!("decoder `{}`: condition_names differ from this build", m.name())));
+                }
+                if d.latent_dim != features::N_LATENT {
+                    return Err(Error::Model(format!("decoder `{}`: latent_dim {} != {}", m.name(), d.latent_dim, features::N_LATENT)));
+                }
+            } else if m != MotionModel::PassNoTime {
+                return Err(Error::Model(format!("manifest has no `{}` decoder", m.name())));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// A loaded, optimised ONNX graph; shared by all workers.
+#[derive(Debug, Clone)]
+pub struct OnnxModel {
+    plan: Arc<TypedSimplePlan>,
+    input_widths: Vec<usize>,
+    output_width: usize,
+}
+
+impl OnnxModel {
+    /// Loads `path`, checking the inputs are `[N, width]` with the given names and widths and
+    /// the first output is `output` with `output_width` columns for any batch size.
+    pub fn load(path: &Path, inputs: &[(&str, usize)], output: &str, output_width: usize) -> Result<OnnxModel> {
+        let shown = path.display().to_string();
+        let err = |e: TractError| Error::Model(format!("{shown}: {e:#}"));
+        let mut model = tract_onnx::onnx().model_for_path(path).map_err(err)?;
+        let batch = model.symbols.sym("N");
+        let in_names: Vec<String> =
+            model.input_outlets().map_err(err)?.iter().map(|o| model.node(o.node).name.clone()).collect();
+        if in_names.len() != inputs.len() || in_names.iter().zip(inputs).any(|(a, (b, _))| a != b) {
+            return Err(Error::Model(format!(
+                "{shown}: inputs are {in_names:?}, the manifest says {:?}",
+                inputs.iter().map(|i| i.0).collect::<Vec<_>>()
+            )));
+        }
+        for (i, (_, w)) in inputs.iter().enumerate() {
+            model
+                .set_input_fact(i, InferenceFact::dt_shape(f32::datum_type(), tvec![batch.to_dim(), w.to_dim()]))
+                .map_err(err)?;
+        }
+        let out_names: Vec<String> =
+            model.output_outlets().map_err(err)?.iter().map(|o| model.node(o.node).name.clone()).collect();
+        if out_names.first().map(|s| s.as_str()) != Some(output) {
+            return Err(Error::Model(format!("{shown}: outputs are {out_names:?}, the manifest says `{output}`")));
+        }
+        let typed = model.into_optimized().map_err(err)?;
+        let fact = typed.output_fact(0).map_err(err)?.clone();
+        let dims: Vec<String> = fact.shape.iter().map(|d| d.to_string()).collect();
+        if fact.shape.len() != 2 || fact.shape[1] != output_width.to_dim() {
+            return Err(Error::Model(format!("{shown}: output shape {dims:?}, expected [N, {output_width}]")));
+        }
+        let plan = typed.into_runnable().map_err(err)?;
+        Ok(OnnxModel { plan, input_widths: inputs.iter().map(|i| i.1).collect(), output_width })
+    }
+
+    /// A fresh execution state; keep one per worker and reuse it across calls.
+    pub fn state(&self) -> Result<TypedSimpleState> {
+        Ok(self.plan.spawn()?)
+    }
+
+    /// Runs a batch of `n` rows; `inputs[i]` holds `n * input_widths[i]` values, row-major.
+    pub fn run(&self, state: &mut TypedSimpleState, n: usize, inputs: &[&[f32]]) -> Result<Vec<f32>> {
+        let mut tv: TVec<TValue> = tvec![];
+        for (data, &w) in inputs.iter().zip(&self.input_widths) {
+            debug_assert_eq!(data.len(), n * w);
+            tv.push(Tensor::from_shape(&[n, w], data)?.into());
+        }
+        let out = state.run(tv)?;
+        let plain = out[0].try_as_plain_ram()?;
+        let view = plain.as_slice::<f32>()?;
+        if view.len() != n * self.output_width {
+            return Err(Error::Inference(format!("output has {} values, expected {}", view.len(), n * self.output_width)));
+        }
+        Ok(view.to_vec())
+    }
+
+    /// Width of the output rows.
+    pub fn output_width(&self) -> usize {
+        self.output_width
+    }
+}
+
+/// Everything the predictor needs: SIMP and the decoders, with the manifest they came from.
+#[derive(Debug)]
+pub struct ModelSet {
+    /// The manifest.
+    pub manifest: Manifest,
+    /// Where the models were read from.
+    pub dir: PathBuf,
+    /// Upper module.
+    pub simp: Simp,
+    /// Lower-module decoders; `pass_notime` only if the directory has it.
+    pub decoders: BTreeMap<MotionModel, Decoder>,
+}
+
+impl ModelSet {
+    /// Loads and optimises every model in `dir`, checking the manifest first.
+    pub fn load(dir: &Path) -> Result<ModelSet> {
+        let manifest = Manifest::read(&dir.join("manifest.json"))?;
+        manifest.check_schema()?;
+        let simp = Simp::load(dir, &manifest.simp)?;
+        let mut decoders = BTreeMap::new();
+        for m in MotionModel::ALL {
+            if let Some(spec) = manifest.decoders.get(m.name()) {
+                decoders.insert(m, Decoder::load(dir, m, spec)?);
+            }
+        }
+        Ok(ModelSet { manifest, dir: dir.to_path_buf(), simp, decoders })
+    }
+
+    /// The decoder of a motion model.
+    pub fn decoder(&self, m: MotionModel) -> Result<&Decoder> {
+        self.decoders.get(&m).ok_or_else(|| Error::Model(format!("no `{}` decoder loaded", m.name())))
+    }
+}

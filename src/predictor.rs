@@ -1,0 +1,189 @@
+//! The whole flow for one request: scene -> areas and features -> SIMP -> Algorithm 1 with the
+//! CVAE decoders -> response. The server and the `predict` CLI both call [`Predictor::predict`].
+
+use crate::api::{
+    AreaPrediction, Distribution1, Field, OutputOptions, PredictResponse, Reference, Sample, TargetPrediction, Track,
+    ValidRequest,
+};
+use crate::areas::{self, Agent, InsertionArea, N_AREAS, Neighbours};
+use crate::error::{Error, Result};
+use crate::features::{self, SCHEMA_VERSION};
+use crate::models::ModelSet;
+use crate::sampler::{self, AreaSamples, AreaTask, DT, Redraws, Trajectory};
+use crate::simp::SimpOutput;
+use rayon::prelude::*;
+use std::sync::Arc;
+use std::time::Instant;
+
+/// Loaded models plus the worker pool that samples with them.
+pub struct Predictor {
+    models: Arc<ModelSet>,
+    pool: rayon::ThreadPool,
+}
+
+/// A target's areas and SIMP output, before sampling.
+struct TargetPlan {
+    id: u64,
+    lane: u32,
+    pred: Agent,
+    areas: [InsertionArea; N_AREAS],
+    simp: SimpOutput,
+    n: Vec<usize>,
+}
+
+impl Predictor {
+    /// A predictor over `models` with `workers` sampling threads.
+    pub fn new(models: Arc<ModelSet>, workers: usize) -> Result<Predictor> {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(workers.max(1))
+            .thread_name(|i| format!("sampler-{i}"))
+            .build()
+            .map_err(|e| Error::Model(format!("cannot start worker pool: {e}")))?;
+        Ok(Predictor { models, pool })
+    }
+
+    /// The models in use.
+    pub fn models(&self) -> &ModelSet {
+        &self.models
+    }
+
+    /// Predicts every target of a validated request.
+    pub fn predict(&self, req: &ValidRequest) -> Result<PredictResponse> {
+        let started = Instant::now();
+        let scene = &req.scene;
+        // Areas and features for every target, then one batched SIMP call.
+        let mut feats = Vec::with_capacity(req.targets.len());
+        let mut masks = Vec::with_capacity(req.targets.len());
+        let mut prepared = Vec::with_capacity(req.targets.len());
+        for id in &req.targets {
+            let p = scene.get(*id).ok_or_else(|| Error::field("targets", format!("no vehicle with id {id}")))?;
+            let n = Neighbours::find(scene, p);
+            let areas = areas::insertion_areas(scene, p, &n);
+            feats.push(features::simp_features(&scene.road, p, &n));
+            masks.push(std::array::from_fn(|a| areas[a].exists));
+            prepared.push((p, areas));
+        }
+        let outs = self.models.simp.predict(&feats, &masks)?;
+        let plans: Vec<TargetPlan> = prepared
+            .into_iter()
+            .zip(outs)
+            .map(|((p, areas), simp)| {
+                let n = sampler::allocate(&simp.weights, req.samples, req.sampler.min_weight);
+                TargetPlan { id: p.id, lane: p.lane, pred: Agent::of(p), areas, simp, n }
+            })
+            .collect();
+
+        // One task per (target, area) with samples; run on the pool, results in task order.
+        let tasks: Vec<(usize, usize)> = plans
+            .iter()
+            .enumerate()
+            .flat_map(|(t, plan)| (0..N_AREAS).filter(move |&a| plan.n[a] > 0).map(move |a| (t, a)))
+            .collect();
+        let results: Vec<Result<AreaSamples>> = self.pool.install(|| {
+            tasks
+                .par_iter()
+                .map(|&(t, a)| {
+                    let plan = &plans[t];
+                    let area = &plan.areas[a];
+                    let decoder = self.models.decoder(area.area.model())?;
+                    let task = AreaTask {
+                        area,
+                        gmm: &plan.simp.gmms[a],
+                        pred: plan.pred,
+                        n: plan.n[a],
+                        horizon_steps: req.horizon_steps,
+                        seed: sampler::task_seed(req.seed, t, a),
+                    };
+                    sampler::sample_area(&task, decoder, &req.sampler)
+                })
+                .collect()
+        });
+        let mut sampled: Vec<Vec<Option<AreaSamples>>> = plans.iter().map(|_| (0..N_AREAS).map(|_| None).collect()).collect();
+        for (&(t, a), r) in tasks.iter().zip(results) {
+            sampled[t][a] = Some(r?);
+        }
+
+        let mut total = Redraws::default();
+        let predictions = plans
+            .iter()
+            .zip(sampled)
+            .map(|(plan, samples)| {
+                let mut target_redraws = Redraws::default();
+                let areas = (0..N_AREAS)
+                    .map(|a| {
+                        let s = samples[a].as_ref();
+                        if let Some(s) = s {
+                            target_redraws.add(&s.redraws);
+                        }
+                        area_prediction(plan, a, s, &req.output)
+                    })
+                    .collect();
+                total.add(&target_redraws);
+                TargetPrediction { id: plan.id, lane: plan.lane, areas, redraws: target_redraws }
+            })
+            .collect();
+        Ok(PredictResponse {
+            model_version: self.models.manifest.model_version.clone(),
+            schema_version: SCHEMA_VERSION,
+            seed: req.seed,
+            dt: DT,
+            horizon: req.horizon_steps as f64 * DT,
+            samples: req.samples,
+            predictions,
+            redraws: total,
+            compute_ms: started.elapsed().as_secs_f64() * 1e3,
+        })
+    }
+}
+
+fn area_prediction(plan: &TargetPlan, a: usize, s: Option<&AreaSamples>, out: &OutputOptions) -> AreaPrediction {
+    let area = &plan.areas[a];
+    let mut p = AreaPrediction {
+        area: area.area.number(),
+        name: area.area.name().to_string(),
+        model: area.area.model().name().to_string(),
+        exists: area.exists,
+        reason: area.reason.map(str::to_string),
+        weight: plan.simp.weights[a],
+        n_samples: plan.n[a],
+        reference: None,
+        ttlc: None,
+        destination: None,
+        gmm: None,
+        redraws: None,
+        summary: None,
+        samples: None,
+    };
+    if !area.exists {
+        return p;
+    }
+    let gmm = &plan.simp.gmms[a];
+    p.reference = area.reference.map(|r| Reference { id: r.id, is_virtual: r.is_virtual(), x: r.x, y: r.y, speed: r.speed });
+    p.ttlc = Some(Distribution1::from(&gmm.marginal_t()));
+    p.destination = Some(Distribution1::from(&gmm.marginal_s()));
+    p.gmm = Some(gmm.components.clone());
+    p.redraws = Some(s.map(|s| s.redraws).unwrap_or_default());
+    let samples: &[Trajectory] = s.map(|s| s.samples.as_slice()).unwrap_or(&[]);
+    if out.summaries {
+        p.summary = Some(sampler::summarise(samples));
+    }
+    let keep = out.samples_per_area.unwrap_or(usize::MAX).min(samples.len());
+    if out.samples_per_area != Some(0) {
+        p.samples = Some(samples[..keep].iter().map(|t| sample_json(t, out)).collect());
+    }
+    p
+}
+
+fn track(points: &[[f32; 3]], fields: &[Field]) -> Track {
+    let col = |f: Field, i: usize| fields.contains(&f).then(|| points.iter().map(|p| p[i]).collect());
+    Track { x: col(Field::X, 0), y: col(Field::Y, 1), speed: col(Field::Speed, 2) }
+}
+
+fn sample_json(t: &Trajectory, out: &OutputOptions) -> Sample {
+    Sample {
+        ttlc: t.ttlc as f32,
+        reached: t.reached,
+        pred: track(&t.pred, &out.fields),
+        reference: out.include_reference.then(|| track(&t.reference, &out.fields)),
+    }
+}

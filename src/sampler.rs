@@ -1,0 +1,439 @@
+//! Algorithm 1 of the paper: sample joint trajectories of P and its reference vehicle.
+//!
+//! For each area with `n_a > 0` samples ([`allocate`]), every sample draws T from the area's
+//! TTLC distribution, rolls out `min(T, horizon)` seconds with the area's decoder, redrawing
+//! infeasible actions, and is redrawn whole when its final state has density below epsilon
+//! under p(y_s | y_t = T). All samples of an area go through the decoder together, one call per
+//! step (plus one per redraw round of the rows that failed). Every redo is bounded and counted.
+//!
+//! Randomness comes from one ChaCha stream per (target, area) task seeded from the request seed,
+//! so results do not depend on how tasks are spread over worker threads.
+
+use crate::areas::{Agent, InsertionArea, MotionModel};
+use crate::cvae::Decoder;
+use crate::error::Result;
+use crate::features::{self, JointState, N_ACTION, N_LATENT, Observed};
+use crate::gmm::Gmm2;
+use crate::kinematics::{self, Footprints, Limits};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+use serde::{Deserialize, Serialize};
+
+/// Knobs of Algorithm 1, all documented in the API.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SamplerOptions {
+    /// Areas whose weight is below this get no samples; the rest share N_s.
+    pub min_weight: f64,
+    /// Final-state check: redraw a trajectory if p(y_s | y_t = T) at its end is below this
+    /// density (1/m).
+    pub final_density_epsilon: f64,
+    /// Redraws of an infeasible action before it is clamped into the limits.
+    pub max_step_redraws: u32,
+    /// Whole-trajectory redraws (failed final-state check or unresolved overlap) per sample.
+    pub max_sample_redraws: u32,
+    /// Redraws of a TTLC outside [dt, max_ttlc] before it is clamped.
+    pub max_ttlc_redraws: u32,
+    /// Longest TTLC accepted from the distribution (s).
+    pub max_ttlc: f64,
+    /// Physical limits of the feasibility check.
+    pub limits: Limits,
+}
+
+impl Default for SamplerOptions {
+    fn default() -> Self {
+        SamplerOptions {
+            min_weight: 0.01,
+            final_density_epsilon: 1e-4,
+            max_step_redraws: 10,
+            max_sample_redraws: 5,
+            max_ttlc_redraws: 20,
+            max_ttlc: 10.0,
+            limits: Limits::default(),
+        }
+    }
+}
+
+/// Data sampling rate f_s of NGSIM and of every model here (Hz).
+pub const SAMPLING_RATE_HZ: f64 = 10.0;
+/// Step length (s).
+pub const DT: f64 = 1.0 / SAMPLING_RATE_HZ;
+
+/// Counters of every bounded redo, per area.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Redraws {
+    /// TTLC draws refused (outside [dt, max_ttlc]).
+    pub ttlc: u64,
+    /// TTLC draws clamped after the redraws ran out.
+    pub ttlc_clamped: u64,
+    /// Actions redrawn because they were infeasible.
+    pub step: u64,
+    /// Actions clamped into the limits after the redraws ran out.
+    pub step_clamped: u64,
+    /// Trajectories redrawn whole because the two vehicles overlapped.
+    pub overlap: u64,
+    /// Trajectories redrawn whole because the final state failed the density check.
+    pub final_state: u64,
+    /// Samples kept although their last permitted attempt still failed a check.
+    pub exhausted: u64,
+    /// Decoder calls made.
+    pub decoder_calls: u64,
+}
+
+impl Redraws {
+    /// Adds another set of counters.
+    pub fn add(&mut self, o: &Redraws) {
+        self.ttlc += o.ttlc;
+        self.ttlc_clamped += o.ttlc_clamped;
+        self.step += o.step;
+        self.step_clamped += o.step_clamped;
+        self.overlap += o.overlap;
+        self.final_state += o.final_state;
+        self.exhausted += o.exhausted;
+        self.decoder_calls += o.decoder_calls;
+    }
+
+    /// Whole-trajectory redraws.
+    pub fn trajectories(&self) -> u64 {
+        self.overlap + self.final_state
+    }
+}
+
+/// One sampled joint trajectory; point k is at time (k + 1) * dt.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Trajectory {
+    /// The sampled time to lane change T (s); for keep, the horizon.
+    pub ttlc: f64,
+    /// Whether T falls within the horizon (the trajectory ends at the crossing).
+    pub reached: bool,
+    /// P's (x, y, speed) per step.
+    pub pred: Vec<[f32; 3]>,
+    /// The reference vehicle's (x, y, speed) per step.
+    pub reference: Vec<[f32; 3]>,
+}
+
+/// Samples of one area.
+#[derive(Debug, Clone)]
+pub struct AreaSamples {
+    /// The trajectories, in draw order.
+    pub samples: Vec<Trajectory>,
+    /// What had to be redone.
+    pub redraws: Redraws,
+}
+
+/// Splits N_s over the areas (paper: n_a = N_s * w_a). Areas below `min_weight` get none; the
+/// others' weights are renormalised and rounded by largest remainder (ties to the lower area
+/// index), so the counts sum to exactly N_s whenever some area qualifies.
+pub fn allocate(weights: &[f64], n_samples: usize, min_weight: f64) -> Vec<usize> {
+    let kept: Vec<f64> = weights.iter().map(|&w| if w >= min_weight && w > 0.0 { w } else { 0.0 }).collect();
+    let total: f64 = kept.iter().sum();
+    if total <= 0.0 {
+        return vec![0; weights.len()];
+    }
+    let exact: Vec<f64> = kept.iter().map(|w| w / total * n_samples as f64).collect();
+    let mut n: Vec<usize> = exact.iter().map(|e| e.floor() as usize).collect();
+    let mut left = n_samples - n.iter().sum::<usize>();
+    let mut order: Vec<usize> = (0..weights.len()).filter(|&a| kept[a] > 0.0).collect();
+    order.sort_by(|&a, &b| (exact[b] - exact[b].floor()).total_cmp(&(exact[a] - exact[a].floor())).then(a.cmp(&b)));
+    for &a in order.iter().cycle() {
+        if left == 0 {
+            break;
+        }
+        n[a] += 1;
+        left -= 1;
+    }
+    n
+}
+
+/// A stream seed for one (target, area) task, mixed with SplitMix64 so neighbouring seeds
+/// give unrelated streams.
+pub fn task_seed(seed: u64, target_index: usize, area_index: usize) -> u64 {
+    let mut z = seed ^ ((target_index as u64) << 8 | area_index as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// Everything the sampler needs for one area of one target.
+pub struct AreaTask<'a> {
+    /// The area, with its reference and observed vehicles.
+    pub area: &'a InsertionArea,
+    /// SIMP's GMM over [y_s, y_t] for this area.
+    pub gmm: &'a Gmm2,
+    /// The predicted vehicle.
+    pub pred: Agent,
+    /// Number of samples n_a.
+    pub n: usize,
+    /// Horizon in steps.
+    pub horizon_steps: usize,
+    /// Stream seed ([`task_seed`]).
+    pub seed: u64,
+}
+
+/// Per-sample rollout bookkeeping.
+struct Rollout {
+    ttlc: f64,
+    steps: usize,
+    reached: bool,
+    state: JointState,
+    overlapped: bool,
+    pred: Vec<[f32; 3]>,
+    reference: Vec<[f32; 3]>,
+}
+
+fn draw_z(rng: &mut ChaCha8Rng, out: &mut [f32]) {
+    for v in out {
+        *v = rng.sample::<f32, _>(StandardNormal);
+    }
+}
+
+/// Runs Algorithm 1 for one area.
+pub fn sample_area(task: &AreaTask<'_>, decoder: &Decoder, opts: &SamplerOptions) -> Result<AreaSamples> {
+    let mut rng = ChaCha8Rng::seed_from_u64(task.seed);
+    let mut redraws = Redraws::default();
+    let Some(reference) = task.area.reference else {
+        return Ok(AreaSamples { samples: vec![], redraws });
+    };
+    let model = decoder.kind();
+    let footprints =
+        Footprints { pred: (task.pred.length, task.pred.width), reference: (reference.length, reference.width) };
+    let observed0: [Option<Agent>; 2] = task.area.observed;
+    let ttlc_marginal = task.gmm.marginal_t();
+    let horizon = task.horizon_steps as f64 * DT;
+    let mut session = decoder.session()?;
+
+    let draw_ttlc = |rng: &mut ChaCha8Rng, redraws: &mut Redraws| -> f64 {
+        if model == MotionModel::Keep {
+            return horizon;
+        }
+        for _ in 0..=opts.max_ttlc_redraws {
+            let t = ttlc_marginal.sample(rng);
+            if t >= DT && t <= opts.max_ttlc {
+                return t;
+            }
+            redraws.ttlc += 1;
+        }
+        redraws.ttlc_clamped += 1;
+        ttlc_marginal.mean().clamp(DT, opts.max_ttlc)
+    };
+
+    // `pending` holds indices into `done` that still need a (re)draw.
+    let mut done: Vec<Option<Rollout>> = (0..task.n).map(|_| None).collect();
+    let mut pending: Vec<usize> = (0..task.n).collect();
+    let cl = decoder.cond_len();
+    for round in 0..=opts.max_sample_redraws {
+        if pending.is_empty() {
+            break;
+        }
+        let mut roll: Vec<Rollout> = pending
+            .iter()
+            .map(|_| {
+                let ttlc = draw_ttlc(&mut rng, &mut redraws);
+                let steps = ((ttlc / DT).ceil() as usize).clamp(1, task.horizon_steps);
+                Rollout {
+                    ttlc,
+                    steps,
+                    reached: ttlc <= horizon + 1e-9,
+                    state: JointState::new(&task.pred, &reference),
+                    overlapped: false,
+                    pred: Vec::with_capacity(steps),
+                    reference: Vec::with_capacity(steps),
+                }
+            })
+            .collect();
+        let max_steps = roll.iter().map(|r| r.steps).max().unwrap_or(0);
+        let mut cond = Vec::with_capacity(roll.len() * cl);
+        let mut z = Vec::with_capacity(roll.len() * N_LATENT);
+        for j in 0..max_steps {
+            let t_now = j as f64 * DT;
+            let observed: [Option<Observed>; 2] =
+                observed0.map(|o| o.map(|o| Observed { y: o.y + o.speed * t_now, speed: o.speed }));
+            let active: Vec<usize> = (0..roll.len()).filter(|&i| roll[i].steps > j).collect();
+            cond.clear();
+            cond.resize(active.len() * cl, 0.0);
+            for (k, &i) in active.iter().enumerate() {
+                let t_rem = roll[i].ttlc - t_now;
+                features::cvae_condition(model, &roll[i].state, &observed, t_rem, &mut cond[k * cl..(k + 1) * cl]);
+            }
+            z.clear();
+            z.resize(active.len() * N_LATENT, 0.0);
+            draw_z(&mut rng, &mut z);
+            let mut actions = session.decode(active.len(), &cond, &z)?;
+            // Rows (positions in `active`) whose action is not yet feasible.
+            let mut bad: Vec<usize> = Vec::new();
+            let mut next: Vec<Option<JointState>> = vec![None; active.len()];
+            let check = |k: usize, actions: &[f32], next: &mut Vec<Option<JointState>>, i: usize, roll: &Vec<Rollout>| {
+                let a: [f32; N_ACTION] = std::array::from_fn(|c| actions[k * N_ACTION + c]);
+                match opts.limits.check(&roll[i].state, &a, DT, &footprints) {
+                    Ok(s) => {
+                        next[k] = Some(s);
+                        true
+                    }
+                    Err(_) => false,
+                }
+            };
+            for (k, &i) in active.iter().enumerate() {
+                if !check(k, &actions, &mut next, i, &roll) {
+                    bad.push(k);
+                }
+            }
+            let mut attempt = 0;
+            while !bad.is_empty() && attempt < opts.max_step_redraws {
+                attempt += 1;
+                redraws.step += bad.len() as u64;
+                let mut c2 = Vec::with_capacity(bad.len() * cl);
+                for &k in &bad {
+                    c2.extend_from_slice(&cond[k * cl..(k + 1) * cl]);
+                }
+                let mut z2 = vec![0f32; bad.len() * N_LATENT];
+                draw_z(&mut rng, &mut z2);
+                let a2 = session.decode(bad.len(), &c2, &z2)?;
+                for (r, &k) in bad.iter().enumerate() {
+                    actions[k * N_ACTION..(k + 1) * N_ACTION].copy_from_slice(&a2[r * N_ACTION..(r + 1) * N_ACTION]);
+                }
+                bad.retain(|&k| !check(k, &actions, &mut next, active[k], &roll));
+            }
+            for &k in &bad {
+                // Redraws ran out: clamp into the limits; an overlap that remains marks the whole
+                // trajectory for the outer redraw.
+                redraws.step_clamped += 1;
+                let i = active[k];
+                let a: [f32; N_ACTION] = std::array::from_fn(|c| actions[k * N_ACTION + c]);
+                let a = opts.limits.clamp(&roll[i].state, &a, DT);
+                let s = kinematics::step(&roll[i].state, &a, DT);
+                if kinematics::overlap(s.x_pred, s.y_pred, footprints.pred, s.x_ref, s.y_ref, footprints.reference) {
+                    roll[i].overlapped = true;
+                }
+                next[k] = Some(s);
+            }
+            for (k, &i) in active.iter().enumerate() {
+                let s = next[k].unwrap_or(roll[i].state);
+                let r = &mut roll[i];
+                r.state = s;
+                r.pred.push([s.x_pred as f32, s.y_pred as f32, s.v_pred as f32]);
+                r.reference.push([s.x_ref as f32, s.y_ref as f32, s.v_ref as f32]);
+            }
+        }
+        let last_round = round == opts.max_sample_redraws;
+        let mut still = Vec::new();
+        for (r, &slot) in roll.into_iter().zip(&pending) {
+            let fails_final = r.reached && {
+                let ys = r.state.y_pred - r.state.y_ref;
+                task.gmm.conditional_s_given_t(r.ttlc).density(ys) < opts.final_density_epsilon
+            };
+            if (r.overlapped || fails_final) && !last_round {
+                if r.overlapped {
+                    redraws.overlap += 1;
+                } else {
+                    redraws.final_state += 1;
+                }
+                still.push(slot);
+            } else {
+                if r.overlapped || fails_final {
+                    redraws.exhausted += 1;
+                }
+                done[slot] = Some(r);
+            }
+        }
+        pending = still;
+    }
+    redraws.decoder_calls = session.calls();
+    let samples = done
+        .into_iter()
+        .flatten()
+        .map(|r| Trajectory { ttlc: r.ttlc, reached: r.reached, pred: r.pred, reference: r.reference })
+        .collect();
+    Ok(AreaSamples { samples, redraws })
+}
+
+/// Per-step mean and covariance of P's position over the samples still running at that step.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct StepSummary {
+    /// Time of each step (s).
+    pub t: Vec<f32>,
+    /// Samples contributing at each step.
+    pub n: Vec<u32>,
+    /// Mean lateral position.
+    pub x: Vec<f32>,
+    /// Mean longitudinal position.
+    pub y: Vec<f32>,
+    /// Covariance [xx, xy, yy] (population, divisor n).
+    pub cov: Vec<[f32; 3]>,
+}
+
+/// Summarises P's position per step.
+pub fn summarise(samples: &[Trajectory]) -> StepSummary {
+    let steps = samples.iter().map(|s| s.pred.len()).max().unwrap_or(0);
+    let mut out = StepSummary::default();
+    for k in 0..steps {
+        let pts: Vec<(f64, f64)> =
+            samples.iter().filter_map(|s| s.pred.get(k)).map(|p| (p[0] as f64, p[1] as f64)).collect();
+        let n = pts.len() as f64;
+        let mx = pts.iter().map(|p| p.0).sum::<f64>() / n;
+        let my = pts.iter().map(|p| p.1).sum::<f64>() / n;
+        let (mut xx, mut xy, mut yy) = (0.0, 0.0, 0.0);
+        for (x, y) in &pts {
+            xx += (x - mx) * (x - mx);
+            xy += (x - mx) * (y - my);
+            yy += (y - my) * (y - my);
+        }
+        out.t.push(((k + 1) as f64 * DT) as f32);
+        out.n.push(pts.len() as u32);
+        out.x.push(mx as f32);
+        out.y.push(my as f32);
+        out.cov.push([(xx / n) as f32, (xy / n) as f32, (yy / n) as f32]);
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn allocation_sums_to_ns_and_respects_threshold() {
+        assert_eq!(allocate(&[0.5, 0.25, 0.0, 0.0, 0.25], 128, 0.01), vec![64, 32, 0, 0, 32]);
+        // 1/3 each: 42.67 -> two areas get 43, by lower index on ties.
+        assert_eq!(allocate(&[1.0 / 3.0, 1.0 / 3.0, 1.0 / 3.0, 0.0, 0.0], 128, 0.01), vec![43, 43, 42, 0, 0]);
+        // 0.005 is under the threshold: its share goes to the others.
+        let n = allocate(&[0.005, 0.495, 0.0, 0.0, 0.5], 100, 0.01);
+        assert_eq!(n, vec![0, 50, 0, 0, 50]);
+        for ns in [1usize, 7, 128, 1000] {
+            let w = [0.11, 0.07, 0.31, 0.2, 0.31];
+            let n = allocate(&w, ns, 0.01);
+            assert_eq!(n.iter().sum::<usize>(), ns);
+            for a in 0..5 {
+                assert!((n[a] as f64 - w[a] * ns as f64).abs() < 1.0 + 1e-9);
+            }
+        }
+        assert_eq!(allocate(&[0.0; 5], 128, 0.01), vec![0; 5]);
+    }
+
+    #[test]
+    fn task_seeds_differ() {
+        let mut seen = std::collections::HashSet::new();
+        for t in 0..16 {
+            for a in 0..5 {
+                assert!(seen.insert(task_seed(42, t, a)));
+            }
+        }
+        assert_ne!(task_seed(1, 0, 0), task_seed(2, 0, 0));
+    }
+
+    #[test]
+    fn summary_by_hand() {
+        let t = |xs: &[(f32, f32)]| Trajectory {
+            ttlc: 1.0,
+            reached: true,
+            pred: xs.iter().map(|&(x, y)| [x, y, 0.0]).collect(),
+            reference: vec![],
+        };
+        let s = summarise(&[t(&[(0.0, 0.0), (1.0, 2.0)]), t(&[(2.0, 2.0)])]);
+        assert_eq!(s.n, vec![2, 1]);
+        assert_eq!(s.x, vec![1.0, 1.0]);
+        assert_eq!(s.y, vec![1.0, 2.0]);
+        assert_eq!(s.cov[0], [1.0, 1.0, 1.0]);
+        assert_eq!(s.cov[1], [0.0, 0.0, 0.0]);
+    }
+}

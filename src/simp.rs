@@ -1,0 +1,106 @@
+//! The upper module: SIMP (paper Section II-A). One ONNX call per request gives, for every
+//! target, the area weights and a 2-D GMM over [y_s, y_t] per area.
+//!
+//! Output layout of the ONNX graph (row per target): `n_areas` weight logits, then per area
+//! `n_components` x (alpha logit, mu_s, mu_t, ln sigma_s, ln sigma_t, pre-tanh rho), all in raw
+//! units (metres, seconds). Weights are a softmax over the areas that exist; the mask is applied
+//! here, exactly as in the training loss.
+
+use crate::areas::N_AREAS;
+use crate::error::{Error, Result};
+use crate::features::N_SIMP_FEATURES;
+use crate::gmm::{Gmm2, RAW_PER_COMPONENT};
+use crate::models::{OnnxModel, SimpSpec};
+use std::path::Path;
+
+/// The loaded SIMP network.
+#[derive(Debug)]
+pub struct Simp {
+    model: OnnxModel,
+    n_components: usize,
+}
+
+/// SIMP's answer for one target.
+#[derive(Debug, Clone)]
+pub struct SimpOutput {
+    /// Area weights, zero where masked, summing to 1 over the areas that exist.
+    pub weights: [f64; N_AREAS],
+    /// Per-area GMM over [y_s, y_t].
+    pub gmms: Vec<Gmm2>,
+}
+
+impl Simp {
+    /// Loads the SIMP graph described by `spec`.
+    pub fn load(dir: &Path, spec: &SimpSpec) -> Result<Simp> {
+        if spec.n_areas != N_AREAS {
+            return Err(Error::Model(format!("SIMP has {} areas, this build expects {N_AREAS}", spec.n_areas)));
+        }
+        let width = N_AREAS + N_AREAS * spec.n_components * RAW_PER_COMPONENT;
+        let model = OnnxModel::load(&dir.join(&spec.file), &[(&spec.input, N_SIMP_FEATURES)], &spec.output, width)?;
+        Ok(Simp { model, n_components: spec.n_components })
+    }
+
+    /// Mixture components per area.
+    pub fn n_components(&self) -> usize {
+        self.n_components
+    }
+
+    /// Raw network output for a batch of feature rows (used by the golden-pair test).
+    pub fn run_raw(&self, features: &[[f32; N_SIMP_FEATURES]]) -> Result<Vec<f32>> {
+        let flat: Vec<f32> = features.iter().flatten().copied().collect();
+        let mut state = self.model.state()?;
+        self.model.run(&mut state, features.len(), &[&flat])
+    }
+
+    /// Runs SIMP on a batch of targets; `masks[i][a]` says whether area `a` exists for target `i`.
+    pub fn predict(&self, features: &[[f32; N_SIMP_FEATURES]], masks: &[[bool; N_AREAS]]) -> Result<Vec<SimpOutput>> {
+        if features.is_empty() {
+            return Ok(vec![]);
+        }
+        let raw = self.run_raw(features)?;
+        let width = self.model.output_width();
+        let per_area = self.n_components * RAW_PER_COMPONENT;
+        Ok(raw
+            .chunks_exact(width)
+            .zip(masks)
+            .map(|(row, mask)| {
+                let logits: [f64; N_AREAS] = std::array::from_fn(|a| row[a] as f64);
+                let gmms = (0..N_AREAS)
+                    .map(|a| Gmm2::from_raw(&row[N_AREAS + a * per_area..N_AREAS + (a + 1) * per_area]))
+                    .collect();
+                SimpOutput { weights: masked_softmax(&logits, mask), gmms }
+            })
+            .collect())
+    }
+}
+
+/// Softmax over the entries whose mask is true; masked entries get exactly 0.
+pub fn masked_softmax(logits: &[f64; N_AREAS], mask: &[bool; N_AREAS]) -> [f64; N_AREAS] {
+    let m = logits.iter().zip(mask).filter(|(_, k)| **k).map(|(l, _)| *l).fold(f64::NEG_INFINITY, f64::max);
+    let mut out = [0.0; N_AREAS];
+    if m == f64::NEG_INFINITY {
+        return out;
+    }
+    let mut total = 0.0;
+    for a in 0..N_AREAS {
+        if mask[a] {
+            out[a] = (logits[a] - m).exp();
+            total += out[a];
+        }
+    }
+    out.iter_mut().for_each(|w| *w /= total);
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn masked_softmax_by_hand() {
+        let w = masked_softmax(&[0.0, (3.0f64).ln(), 5.0, 0.0, 9.0], &[true, true, false, false, false]);
+        assert!((w[0] - 0.25).abs() < 1e-12 && (w[1] - 0.75).abs() < 1e-12);
+        assert_eq!(&w[2..], &[0.0, 0.0, 0.0]);
+        assert_eq!(masked_softmax(&[1.0; 5], &[false; 5]), [0.0; 5]);
+    }
+}
