@@ -1,1 +1,368 @@
-openapi: 3.0.3
+openapi: 3.1.0
+info:
+  title: scenecast
+  version: 0.1.0
+  description: |
+    Probabilistic traffic scene prediction (Hu, Zhan, Tomizuka, ITSC 2018). For each target
+    vehicle of a highway scene: the weight of every Dynamic Insertion Area (DIA), the
+    distribution of when (TTLC) and where it enters, and joint trajectories of the vehicle and
+    the reference vehicle it interacts with, sampled by the paper's Algorithm 1.
+
+    Frame and units: SI. `x` is lateral (m from the left road edge, growing to the right), `y`
+    is longitudinal (m along the direction of travel) and is the vehicle's FRONT centre, as
+    NGSIM `Local_Y`. Lanes count from 1 at the left. Trajectory point k is at t = (k + 1) * dt.
+
+    Errors: every 4xx/5xx body is an `Error`. 400 malformed JSON; 413 body too large; 422 a
+    field is wrong or over a limit (the body names the field); 503 not ready, overloaded or past
+    the deadline (with `Retry-After`).
+paths:
+  /predict:
+    post:
+      summary: Predict the insertion areas and joint trajectories of target vehicles.
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema: { $ref: '#/components/schemas/PredictRequest' }
+      responses:
+        '200':
+          description: Predictions, one per target in request order.
+          content:
+            application/json:
+              schema: { $ref: '#/components/schemas/PredictResponse' }
+        '400': { $ref: '#/components/responses/Error' }
+        '413': { $ref: '#/components/responses/Error' }
+        '422': { $ref: '#/components/responses/Error' }
+        '503': { $ref: '#/components/responses/Unavailable' }
+  /healthz:
+    get:
+      summary: Liveness; 200 as long as the process serves HTTP.
+      responses:
+        '200':
+          description: Alive.
+          content:
+            application/json:
+              schema:
+                type: object
+                additionalProperties: false
+                required: [status]
+                properties:
+                  status: { const: ok }
+  /readyz:
+    get:
+      summary: Readiness; 200 once the models are loaded, 503 before (or if loading failed).
+      responses:
+        '200':
+          description: Models loaded.
+          content:
+            application/json:
+              schema:
+                type: object
+                additionalProperties: false
+                required: [status, model_version]
+                properties:
+                  status: { const: ready }
+                  model_version: { type: string }
+        '503':
+          description: Loading, or failed to load.
+          content:
+            application/json:
+              schema:
+                type: object
+                additionalProperties: false
+                required: [status]
+                properties:
+                  status: { enum: [loading, failed] }
+                  error: { type: string }
+  /metrics:
+    get:
+      summary: Prometheus metrics (text exposition format).
+      description: |
+        scenecast_requests_total{status}, scenecast_request_duration_seconds (histogram),
+        scenecast_requests_in_flight, scenecast_samples_total{model},
+        scenecast_redraws_total{model,kind=step|trajectory}, scenecast_decoder_calls_total{model},
+        scenecast_response_bytes and scenecast_response_encode_seconds (histograms),
+        scenecast_model_info{version}. Redraw rate per motion model =
+        rate(scenecast_redraws_total) / rate(scenecast_samples_total).
+      responses:
+        '200':
+          description: Metrics.
+          content:
+            text/plain:
+              schema: { type: string }
+  /model:
+    get:
+      summary: Metadata of the loaded models and the request limits in force.
+      responses:
+        '200':
+          description: Model metadata.
+          content:
+            application/json:
+              schema: { $ref: '#/components/schemas/ModelInfo' }
+        '503': { $ref: '#/components/responses/Unavailable' }
+  /openapi.yaml:
+    get:
+      summary: This document.
+      responses:
+        '200':
+          description: The OpenAPI description.
+          content:
+            application/yaml:
+              schema: { type: string }
+components:
+  responses:
+    Error:
+      description: The request was refused; the body says why and, where it applies, which field.
+      content:
+        application/json:
+          schema: { $ref: '#/components/schemas/Error' }
+    Unavailable:
+      description: Not ready, overloaded, or past the deadline. Retry after the given seconds.
+      headers:
+        Retry-After:
+          schema: { type: integer }
+      content:
+        application/json:
+          schema: { $ref: '#/components/schemas/Error' }
+  schemas:
+    Error:
+      type: object
+      additionalProperties: false
+      required: [error]
+      properties:
+        error:
+          type: object
+          additionalProperties: false
+          required: [kind, message]
+          properties:
+            kind:
+              enum: [malformed_json, invalid_field, limit_exceeded, payload_too_large, overloaded,
+                     deadline_exceeded, not_ready, model, inference, io]
+            message: { type: string }
+            field:
+              type: string
+              description: JSON path of the offending field, e.g. `scene.vehicles[2].x`.
+    Vehicle:
+      type: object
+      additionalProperties: false
+      required: [id, x, y, speed]
+      properties:
+        id: { type: integer, minimum: 0, description: 'Unique within the scene.' }
+        x: { type: number, description: 'Lateral centre (m); within 1 m of the road.' }
+        y: { type: number, description: 'Longitudinal front position (m), |y| <= 1e6.' }
+        speed: { type: number, minimum: 0, maximum: 90 }
+        lateral_velocity: { type: number, default: 0, minimum: -10, maximum: 10 }
+        acceleration: { type: number, default: 0, minimum: -20, maximum: 20 }
+        length: { type: number, default: 4.5, minimum: 0.5, maximum: 40 }
+        width: { type: number, default: 1.8, minimum: 0.3, maximum: 5 }
+        lane: { type: [integer, 'null'], minimum: 1, description: 'Derived from x when absent.' }
+    Scene:
+      type: object
+      additionalProperties: false
+      required: [road, vehicles]
+      properties:
+        road:
+          type: object
+          additionalProperties: false
+          required: [lane_markings]
+          properties:
+            lane_markings:
+              type: array
+              minItems: 2
+              maxItems: 13
+              items: { type: number }
+              description: Left road edge, every lane marking, right road edge (m), strictly increasing by >= 1 m.
+        vehicles:
+          type: array
+          minItems: 1
+          maxItems: 256
+          items: { $ref: '#/components/schemas/Vehicle' }
+    SamplerOptions:
+      type: object
+      additionalProperties: false
+      properties:
+        min_weight: { type: number, default: 0.01, minimum: 0, exclusiveMaximum: 1, description: 'Areas below this weight get no samples.' }
+        final_density_epsilon: { type: number, default: 0.0001, minimum: 0, description: 'Redraw a trajectory whose final y_s has p(y_s | y_t = T) below this (1/m).' }
+        max_step_redraws: { type: integer, default: 10, minimum: 0, maximum: 100 }
+        max_sample_redraws: { type: integer, default: 5, minimum: 0, maximum: 20 }
+        max_ttlc_redraws: { type: integer, default: 20, minimum: 0, maximum: 100 }
+        max_ttlc: { type: number, default: 10, minimum: 0.1, maximum: 30 }
+        limits:
+          type: object
+          additionalProperties: false
+          properties:
+            max_accel: { type: number, default: 4 }
+            max_decel: { type: number, default: 8 }
+            max_lateral_speed: { type: number, default: 3 }
+    OutputOptions:
+      type: object
+      additionalProperties: false
+      properties:
+        samples_per_area: { type: [integer, 'null'], minimum: 0, default: null, description: 'Trajectories returned per area; null = all, 0 = none.' }
+        fields:
+          type: array
+          items: { enum: [x, y, speed] }
+          default: [x, y, speed]
+        include_reference: { type: boolean, default: true }
+        summaries: { type: boolean, default: true, description: 'Per-step mean and covariance of the predicted vehicle''s position.' }
+    PredictRequest:
+      type: object
+      additionalProperties: false
+      required: [scene]
+      properties:
+        scene: { $ref: '#/components/schemas/Scene' }
+        targets:
+          type: [array, 'null']
+          items: { type: integer }
+          maxItems: 32
+          description: Vehicle ids to predict; every vehicle when absent.
+        samples: { type: integer, minimum: 1, maximum: 1024, default: 128, description: 'N_s per target.' }
+        horizon: { type: number, minimum: 0.1, maximum: 8, default: 4, description: 'Seconds.' }
+        seed: { type: [integer, 'null'], minimum: 0, description: 'Same seed, same response. Random (and reported) when absent.' }
+        sampler: { $ref: '#/components/schemas/SamplerOptions' }
+        output: { $ref: '#/components/schemas/OutputOptions' }
+    Redraws:
+      type: object
+      additionalProperties: false
+      required: [ttlc, ttlc_clamped, step, step_clamped, overlap, final_state, exhausted, decoder_calls]
+      properties:
+        ttlc: { type: integer, description: 'TTLC draws outside [dt, max_ttlc] redrawn.' }
+        ttlc_clamped: { type: integer }
+        step: { type: integer, description: 'Infeasible actions redrawn.' }
+        step_clamped: { type: integer, description: 'Actions clamped into the limits after redraws ran out.' }
+        overlap: { type: integer, description: 'Trajectories redrawn because the two vehicles overlapped.' }
+        final_state: { type: integer, description: 'Trajectories redrawn by the final-state density check.' }
+        exhausted: { type: integer, description: 'Samples kept although their last attempt still failed a check.' }
+        decoder_calls: { type: integer }
+    Component1:
+      type: object
+      additionalProperties: false
+      required: [alpha, mu, sigma]
+      properties:
+        alpha: { type: number }
+        mu: { type: number }
+        sigma: { type: number }
+    Component2:
+      type: object
+      additionalProperties: false
+      required: [alpha, mu, sigma, rho]
+      properties:
+        alpha: { type: number }
+        mu: { type: array, items: { type: number }, minItems: 2, maxItems: 2, description: '[y_s, y_t]' }
+        sigma: { type: array, items: { type: number }, minItems: 2, maxItems: 2 }
+        rho: { type: number }
+    Distribution1:
+      type: object
+      additionalProperties: false
+      required: [mean, std, quantiles, components]
+      properties:
+        mean: { type: number }
+        std: { type: number }
+        quantiles: { type: array, items: { type: number }, minItems: 3, maxItems: 3, description: '10 %, 50 %, 90 %' }
+        components: { type: array, items: { $ref: '#/components/schemas/Component1' } }
+    Track:
+      type: object
+      additionalProperties: false
+      properties:
+        x: { type: array, items: { type: number } }
+        y: { type: array, items: { type: number } }
+        speed: { type: array, items: { type: number } }
+    Sample:
+      type: object
+      additionalProperties: false
+      required: [ttlc, reached, pred]
+      properties:
+        ttlc: { type: number, description: 'Sampled time to lane change T (s); the horizon for keep.' }
+        reached: { type: boolean, description: 'Whether T is within the horizon (the track then ends at the crossing).' }
+        pred: { $ref: '#/components/schemas/Track' }
+        ref: { $ref: '#/components/schemas/Track' }
+    StepSummary:
+      type: object
+      additionalProperties: false
+      required: [t, n, x, y, cov]
+      properties:
+        t: { type: array, items: { type: number } }
+        n: { type: array, items: { type: integer } }
+        x: { type: array, items: { type: number } }
+        y: { type: array, items: { type: number } }
+        cov:
+          type: array
+          items: { type: array, items: { type: number }, minItems: 3, maxItems: 3 }
+          description: '[xx, xy, yy] per step (m^2).'
+    Reference:
+      type: object
+      additionalProperties: false
+      required: [id, virtual, x, y, speed]
+      properties:
+        id: { type: [integer, 'null'] }
+        virtual: { type: boolean, description: 'A virtual vehicle stands for an open gap: 100 m behind P in an empty adjacent lane, or 100 m ahead when P has no leader.' }
+        x: { type: number }
+        y: { type: number }
+        speed: { type: number }
+    AreaPrediction:
+      type: object
+      additionalProperties: false
+      required: [area, name, model, exists, weight, n_samples]
+      properties:
+        area: { type: integer, minimum: 1, maximum: 5 }
+        name: { enum: [left_behind, left_ahead, right_behind, right_ahead, keep] }
+        model: { enum: [yield, pass, keep] }
+        exists: { type: boolean }
+        reason: { type: string, description: 'Why a masked area does not exist.' }
+        weight: { type: number, minimum: 0, maximum: 1 }
+        n_samples: { type: integer, minimum: 0 }
+        reference: { $ref: '#/components/schemas/Reference' }
+        ttlc: { $ref: '#/components/schemas/Distribution1' }
+        destination: { $ref: '#/components/schemas/Distribution1' }
+        gmm: { type: array, items: { $ref: '#/components/schemas/Component2' } }
+        redraws: { $ref: '#/components/schemas/Redraws' }
+        summary: { $ref: '#/components/schemas/StepSummary' }
+        samples: { type: array, items: { $ref: '#/components/schemas/Sample' } }
+    TargetPrediction:
+      type: object
+      additionalProperties: false
+      required: [id, lane, areas, redraws]
+      properties:
+        id: { type: integer }
+        lane: { type: integer, minimum: 1 }
+        areas: { type: array, minItems: 5, maxItems: 5, items: { $ref: '#/components/schemas/AreaPrediction' } }
+        redraws: { $ref: '#/components/schemas/Redraws' }
+    PredictResponse:
+      type: object
+      additionalProperties: false
+      required: [model_version, schema_version, seed, dt, horizon, samples, predictions, redraws, compute_ms]
+      properties:
+        model_version: { type: string }
+        schema_version: { type: integer }
+        seed: { type: integer }
+        dt: { type: number }
+        horizon: { type: number }
+        samples: { type: integer }
+        predictions: { type: array, items: { $ref: '#/components/schemas/TargetPrediction' } }
+        redraws: { $ref: '#/components/schemas/Redraws' }
+        compute_ms: { type: number }
+    ModelInfo:
+      type: object
+      additionalProperties: false
+      required: [model_version, trained, schema_version, feature_names, n_components, decoders, manifest, limits]
+      properties:
+        model_version: { type: string }
+        trained: { type: boolean, description: 'False for the untrained shape-only models of `scenecast synth-models`.' }
+        schema_version: { type: integer }
+        feature_names: { type: array, items: { type: string } }
+        n_components: { type: integer }
+        decoders: { type: array, items: { enum: [yield, pass, keep, pass_notime] } }
+        manifest: { type: object, description: 'models/manifest.json as loaded.' }
+        limits:
+          type: object
+          additionalProperties: false
+          required: [max_body_bytes, max_vehicles, max_lanes, max_targets, max_samples, max_horizon, max_concurrent, deadline_ms]
+          properties:
+            max_body_bytes: { type: integer }
+            max_vehicles: { type: integer }
+            max_lanes: { type: integer }
+            max_targets: { type: integer }
+            max_samples: { type: integer }
+            max_horizon: { type: number }
+            max_concurrent: { type: integer }
+            deadline_ms: { type: integer }

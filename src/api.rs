@@ -21,7 +21,12 @@ pub struct RequestLimits {
 
 impl Default for RequestLimits {
     fn default() -> Self {
-        RequestLimits { scene: SceneLimits::default(), max_targets: 32, max_samples: 1024, max_horizon: 8.0 }
+        RequestLimits {
+            scene: SceneLimits::default(),
+            max_targets: 32,
+            max_samples: 1024,
+            max_horizon: 8.0,
+        }
     }
 }
 
@@ -123,10 +128,18 @@ impl PredictRequest {
             let inner = e.into_inner();
             match inner.classify() {
                 serde_json::error::Category::Data => Error::field(
-                    if path == "." { "body".to_string() } else { path },
+                    if path == "." {
+                        "body".to_string()
+                    } else {
+                        path
+                    },
                     strip_position(&inner.to_string()),
                 ),
-                _ => Error::MalformedJson { line: inner.line(), column: inner.column(), reason: strip_position(&inner.to_string()) },
+                _ => Error::MalformedJson {
+                    line: inner.line(),
+                    column: inner.column(),
+                    reason: strip_position(&inner.to_string()),
+                },
             }
         })
     }
@@ -138,39 +151,103 @@ impl PredictRequest {
             None => scene.vehicles.iter().map(|v| v.id).collect::<Vec<_>>(),
             Some(t) => {
                 if t.is_empty() {
-                    return Err(Error::field("targets", "must name at least one vehicle (omit it to predict every vehicle)"));
+                    return Err(Error::field(
+                        "targets",
+                        "must name at least one vehicle (omit it to predict every vehicle)",
+                    ));
                 }
                 let mut seen = std::collections::HashSet::new();
                 for (i, id) in t.iter().enumerate() {
                     if scene.get(*id).is_none() {
-                        return Err(Error::field(format!("targets[{i}]"), format!("no vehicle with id {id} in the scene")));
+                        return Err(Error::field(
+                            format!("targets[{i}]"),
+                            format!("no vehicle with id {id} in the scene"),
+                        ));
                     }
                     if !seen.insert(*id) {
-                        return Err(Error::field(format!("targets[{i}]"), format!("vehicle {id} is listed twice")));
+                        return Err(Error::field(
+                            format!("targets[{i}]"),
+                            format!("vehicle {id} is listed twice"),
+                        ));
                     }
                 }
                 t
             }
         };
         if targets.len() > limits.max_targets {
-            return Err(Error::limit("targets", format!("at most {} targets per request, got {}", limits.max_targets, targets.len())));
+            return Err(Error::limit(
+                "targets",
+                format!(
+                    "at most {} targets per request, got {}",
+                    limits.max_targets,
+                    targets.len()
+                ),
+            ));
         }
         if self.samples == 0 || self.samples > limits.max_samples {
-            return Err(Error::limit("samples", format!("must be between 1 and {}, got {}", limits.max_samples, self.samples)));
+            return Err(Error::limit(
+                "samples",
+                format!(
+                    "must be between 1 and {}, got {}",
+                    limits.max_samples, self.samples
+                ),
+            ));
         }
         if !self.horizon.is_finite() || self.horizon < 0.1 || self.horizon > limits.max_horizon {
-            return Err(Error::limit("horizon", format!("must be between 0.1 and {} s, got {}", limits.max_horizon, self.horizon)));
+            return Err(Error::limit(
+                "horizon",
+                format!(
+                    "must be between 0.1 and {} s, got {}",
+                    limits.max_horizon, self.horizon
+                ),
+            ));
         }
         let s = &self.sampler;
         let checks: [(&str, bool, &str); 8] = [
-            ("sampler.min_weight", (0.0..1.0).contains(&s.min_weight), "must be in [0, 1)"),
-            ("sampler.final_density_epsilon", s.final_density_epsilon.is_finite() && s.final_density_epsilon >= 0.0, "must be a finite number >= 0"),
-            ("sampler.max_step_redraws", s.max_step_redraws <= 100, "must be at most 100"),
-            ("sampler.max_sample_redraws", s.max_sample_redraws <= 20, "must be at most 20"),
-            ("sampler.max_ttlc_redraws", s.max_ttlc_redraws <= 100, "must be at most 100"),
-            ("sampler.max_ttlc", s.max_ttlc.is_finite() && s.max_ttlc >= 0.1 && s.max_ttlc <= 30.0, "must be between 0.1 and 30 s"),
-            ("sampler.limits.max_accel", s.limits.max_accel.is_finite() && s.limits.max_accel > 0.0 && s.limits.max_accel <= 20.0, "must be in (0, 20] m/s^2"),
-            ("sampler.limits.max_decel", s.limits.max_decel.is_finite() && s.limits.max_decel > 0.0 && s.limits.max_decel <= 20.0, "must be in (0, 20] m/s^2"),
+            (
+                "sampler.min_weight",
+                (0.0..1.0).contains(&s.min_weight),
+                "must be in [0, 1)",
+            ),
+            (
+                "sampler.final_density_epsilon",
+                s.final_density_epsilon.is_finite() && s.final_density_epsilon >= 0.0,
+                "must be a finite number >= 0",
+            ),
+            (
+                "sampler.max_step_redraws",
+                s.max_step_redraws <= 100,
+                "must be at most 100",
+            ),
+            (
+                "sampler.max_sample_redraws",
+                s.max_sample_redraws <= 20,
+                "must be at most 20",
+            ),
+            (
+                "sampler.max_ttlc_redraws",
+                s.max_ttlc_redraws <= 100,
+                "must be at most 100",
+            ),
+            (
+                "sampler.max_ttlc",
+                s.max_ttlc.is_finite() && s.max_ttlc >= 0.1 && s.max_ttlc <= 30.0,
+                "must be between 0.1 and 30 s",
+            ),
+            (
+                "sampler.limits.max_accel",
+                s.limits.max_accel.is_finite()
+                    && s.limits.max_accel > 0.0
+                    && s.limits.max_accel <= 20.0,
+                "must be in (0, 20] m/s^2",
+            ),
+            (
+                "sampler.limits.max_decel",
+                s.limits.max_decel.is_finite()
+                    && s.limits.max_decel > 0.0
+                    && s.limits.max_decel <= 20.0,
+                "must be in (0, 20] m/s^2",
+            ),
         ];
         for (field, ok, reason) in checks {
             if !ok {
@@ -179,7 +256,10 @@ impl PredictRequest {
         }
         let l = s.limits.max_lateral_speed;
         if !(l.is_finite() && l > 0.0 && l <= 10.0) {
-            return Err(Error::field("sampler.limits.max_lateral_speed", "must be in (0, 10] m/s"));
+            return Err(Error::field(
+                "sampler.limits.max_lateral_speed",
+                "must be in (0, 10] m/s",
+            ));
         }
         Ok(ValidRequest {
             scene,

@@ -48,8 +48,12 @@ impl MotionModel {
     }
 
     /// All models, the ablation included.
-    pub const ALL: [MotionModel; 4] =
-        [MotionModel::Yield, MotionModel::Pass, MotionModel::Keep, MotionModel::PassNoTime];
+    pub const ALL: [MotionModel; 4] = [
+        MotionModel::Yield,
+        MotionModel::Pass,
+        MotionModel::Keep,
+        MotionModel::PassNoTime,
+    ];
 
     /// Whether the decoder takes the remaining time T_j.
     pub fn uses_time(self) -> bool {
@@ -74,8 +78,13 @@ pub enum Area {
 
 impl Area {
     /// All areas in index order.
-    pub const ALL: [Area; N_AREAS] =
-        [Area::LeftBehind, Area::LeftAhead, Area::RightBehind, Area::RightAhead, Area::Keep];
+    pub const ALL: [Area; N_AREAS] = [
+        Area::LeftBehind,
+        Area::LeftAhead,
+        Area::RightBehind,
+        Area::RightAhead,
+        Area::Keep,
+    ];
 
     /// 0-based index into SIMP's outputs.
     pub fn index(self) -> usize {
@@ -201,10 +210,12 @@ impl Neighbours {
                 return (None, None, None);
             }
             let in_lane: Vec<&Vehicle> = scene.in_lane(lane).filter(|v| within(v)).collect();
-            let Some(r) = in_lane
-                .iter()
-                .min_by(|a, b| (a.y - p.y).abs().total_cmp(&(b.y - p.y).abs()).then(a.id.cmp(&b.id)))
-            else {
+            let Some(r) = in_lane.iter().min_by(|a, b| {
+                (a.y - p.y)
+                    .abs()
+                    .total_cmp(&(b.y - p.y).abs())
+                    .then(a.id.cmp(&b.id))
+            }) else {
                 return (None, None, None);
             };
             let ahead = in_lane
@@ -215,16 +226,32 @@ impl Neighbours {
                 .iter()
                 .filter(|v| v.y < r.y || (v.y == r.y && v.id < r.id))
                 .max_by(|a, b| a.y.total_cmp(&b.y).then(a.id.cmp(&b.id)));
-            (ahead.map(|v| Agent::of(v)), Some(Agent::of(r)), behind.map(|v| Agent::of(v)))
+            (
+                ahead.map(|v| Agent::of(v)),
+                Some(Agent::of(r)),
+                behind.map(|v| Agent::of(v)),
+            )
         };
         let (car1, car2, car3) = side(p.lane.saturating_sub(1), left_lane);
         let (car5, car6, car7) = side(p.lane + 1, right_lane);
-        Neighbours { car1, car2, car3, car4, car5, car6, car7, left_lane, right_lane }
+        Neighbours {
+            car1,
+            car2,
+            car3,
+            car4,
+            car5,
+            car6,
+            car7,
+            left_lane,
+            right_lane,
+        }
     }
 
     /// Slots in feature order (car1..car7).
     pub fn slots(&self) -> [Option<Agent>; 7] {
-        [self.car1, self.car2, self.car3, self.car4, self.car5, self.car6, self.car7]
+        [
+            self.car1, self.car2, self.car3, self.car4, self.car5, self.car6, self.car7,
+        ]
     }
 }
 
@@ -259,10 +286,22 @@ pub fn insertion_areas(scene: &Scene, p: &Vehicle, n: &Neighbours) -> [Insertion
         length: crate::scene::DEFAULT_LENGTH_M,
         width: crate::scene::DEFAULT_WIDTH_M,
     };
-    let lane_change = |area: Area, exists_lane: bool, r: Option<Agent>, ahead: Option<Agent>, behind: Option<Agent>| {
+    let lane_change = |area: Area,
+                       exists_lane: bool,
+                       r: Option<Agent>,
+                       ahead: Option<Agent>,
+                       behind: Option<Agent>| {
         let lane = (p.lane as i64 + area.side() as i64) as u32;
-        let centre = if exists_lane { road.lane_centre(lane) } else { p.x };
-        let mark = if area.side() < 0 { road.markings()[(p.lane - 1) as usize] } else { road.marking_right_of(p.lane) };
+        let centre = if exists_lane {
+            road.lane_centre(lane)
+        } else {
+            p.x
+        };
+        let mark = if area.side() < 0 {
+            road.markings()[(p.lane - 1) as usize]
+        } else {
+            road.marking_right_of(p.lane)
+        };
         let masked = |reason| InsertionArea {
             area,
             exists: false,
@@ -354,7 +393,15 @@ mod tests {
         let n = Neighbours::find(&scene, p);
         let id = |a: Option<Agent>| a.and_then(|a| a.id);
         assert_eq!(
-            [id(n.car1), id(n.car2), id(n.car3), id(n.car4), id(n.car5), id(n.car6), id(n.car7)],
+            [
+                id(n.car1),
+                id(n.car2),
+                id(n.car3),
+                id(n.car4),
+                id(n.car5),
+                id(n.car6),
+                id(n.car7)
+            ],
             [Some(1), Some(2), Some(3), Some(4), None, Some(6), Some(7)]
         );
         let areas = insertion_areas(&scene, p, &n);

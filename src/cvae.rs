@@ -22,7 +22,11 @@ impl Decoder {
     pub fn load(dir: &Path, kind: MotionModel, spec: &DecoderSpec) -> Result<Decoder> {
         let cond_len = features::condition_len(kind);
         if spec.latent_dim != N_LATENT {
-            return Err(Error::Model(format!("{}: latent_dim {} != {N_LATENT}", kind.name(), spec.latent_dim)));
+            return Err(Error::Model(format!(
+                "{}: latent_dim {} != {N_LATENT}",
+                kind.name(),
+                spec.latent_dim
+            )));
         }
         let model = OnnxModel::load(
             &dir.join(&spec.file),
@@ -30,7 +34,11 @@ impl Decoder {
             &spec.output,
             N_ACTION,
         )?;
-        Ok(Decoder { model, kind, cond_len })
+        Ok(Decoder {
+            model,
+            kind,
+            cond_len,
+        })
     }
 
     /// The motion model this decoder implements.
@@ -45,7 +53,11 @@ impl Decoder {
 
     /// A reusable session (one tract state) for a worker.
     pub fn session(&self) -> Result<DecoderSession<'_>> {
-        Ok(DecoderSession { decoder: self, state: self.model.state()?, calls: 0 })
+        Ok(DecoderSession {
+            decoder: self,
+            state: self.model.state()?,
+            calls: 0,
+        })
     }
 }
 

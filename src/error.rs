@@ -67,12 +67,18 @@ pub enum Error {
 impl Error {
     /// Shorthand for an [`Error::InvalidField`].
     pub fn field(field: impl Into<String>, reason: impl Into<String>) -> Self {
-        Error::InvalidField { field: field.into(), reason: reason.into() }
+        Error::InvalidField {
+            field: field.into(),
+            reason: reason.into(),
+        }
     }
 
     /// Shorthand for an [`Error::LimitExceeded`].
     pub fn limit(field: impl Into<String>, reason: impl Into<String>) -> Self {
-        Error::LimitExceeded { field: field.into(), reason: reason.into() }
+        Error::LimitExceeded {
+            field: field.into(),
+            reason: reason.into(),
+        }
     }
 
     /// Machine-readable error kind, stable across releases (used in JSON error bodies).

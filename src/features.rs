@@ -45,9 +45,9 @@ pub static SIMP_FEATURES: std::sync::LazyLock<Vec<String>> = std::sync::LazyLock
 /// Default longitudinal offset of an absent neighbour slot: far ahead, far behind, or level.
 fn absent_dy(slot: usize) -> f64 {
     match slot {
-        0 | 3 | 4 => NEIGHBOUR_RANGE_M,  // car1, car4, car5: ahead
-        2 | 6 => -NEIGHBOUR_RANGE_M,      // car3, car7: behind
-        _ => 0.0,                         // car2, car6: level
+        0 | 3 | 4 => NEIGHBOUR_RANGE_M, // car1, car4, car5: ahead
+        2 | 6 => -NEIGHBOUR_RANGE_M,    // car3, car7: behind
+        _ => 0.0,                       // car2, car6: level
     }
 }
 
@@ -98,12 +98,24 @@ pub struct JointState {
 impl JointState {
     /// The state of P and a reference agent.
     pub fn new(p: &Agent, r: &Agent) -> JointState {
-        JointState { x_pred: p.x, y_pred: p.y, v_pred: p.speed, x_ref: r.x, y_ref: r.y, v_ref: r.speed }
+        JointState {
+            x_pred: p.x,
+            y_pred: p.y,
+            v_pred: p.speed,
+            x_ref: r.x,
+            y_ref: r.y,
+            v_ref: r.speed,
+        }
     }
 
     /// The paper's s_t = {v_pred, v_ref, x_ref - x_pred, y_ref - y_pred}.
     pub fn relative(&self) -> [f64; 4] {
-        [self.v_pred, self.v_ref, self.x_ref - self.x_pred, self.y_ref - self.y_pred]
+        [
+            self.v_pred,
+            self.v_ref,
+            self.x_ref - self.x_pred,
+            self.y_ref - self.y_pred,
+        ]
     }
 }
 
@@ -131,7 +143,10 @@ pub fn condition_len(model: MotionModel) -> usize {
 
 /// Names of a model's condition vector, in order (written into the manifest).
 pub fn condition_names(model: MotionModel) -> Vec<String> {
-    let mut v: Vec<String> = ["v_pred", "v_ref", "dx_ref_pred", "dy_ref_pred"].iter().map(|s| s.to_string()).collect();
+    let mut v: Vec<String> = ["v_pred", "v_ref", "dx_ref_pred", "dy_ref_pred"]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
     let who: &[&str] = match model {
         MotionModel::Keep => &[],
         MotionModel::Yield => &["pred_leader", "gap_follower"],
@@ -208,10 +223,28 @@ mod tests {
 
     #[test]
     fn condition_is_relative_to_pred() {
-        let s = JointState { x_pred: 5.0, y_pred: 100.0, v_pred: 20.0, x_ref: 1.5, y_ref: 90.0, v_ref: 22.0 };
+        let s = JointState {
+            x_pred: 5.0,
+            y_pred: 100.0,
+            v_pred: 20.0,
+            x_ref: 1.5,
+            y_ref: 90.0,
+            v_ref: 22.0,
+        };
         let mut out = vec![0f32; condition_len(MotionModel::Yield)];
-        let obs = [Some(Observed { y: 130.0, speed: 19.0 }), None];
+        let obs = [
+            Some(Observed {
+                y: 130.0,
+                speed: 19.0,
+            }),
+            None,
+        ];
         cvae_condition(MotionModel::Yield, &s, &obs, 2.5, &mut out);
-        assert_eq!(out, vec![20.0, 22.0, -3.5, -10.0, 1.0, 30.0, -1.0, 0.0, 100.0, 0.0, 2.5]);
+        assert_eq!(
+            out,
+            vec![
+                20.0, 22.0, -3.5, -10.0, 1.0, 30.0, -1.0, 0.0, 100.0, 0.0, 2.5
+            ]
+        );
     }
 }

@@ -101,7 +101,10 @@ impl Gmm2 {
                 Component2 {
                     alpha: alpha[k],
                     mu: [r[1] as f64, r[2] as f64],
-                    sigma: [(r[3] as f64).exp().max(MIN_SIGMA), (r[4] as f64).exp().max(MIN_SIGMA)],
+                    sigma: [
+                        (r[3] as f64).exp().max(MIN_SIGMA),
+                        (r[4] as f64).exp().max(MIN_SIGMA),
+                    ],
                     rho: (r[5] as f64).tanh().clamp(-MAX_RHO, MAX_RHO),
                 }
             })
@@ -111,7 +114,10 @@ impl Gmm2 {
 
     /// Joint density p(y_s, y_t).
     pub fn density(&self, ys: f64, yt: f64) -> f64 {
-        self.components.iter().map(|c| c.alpha * c.density(ys, yt)).sum()
+        self.components
+            .iter()
+            .map(|c| c.alpha * c.density(ys, yt))
+            .sum()
     }
 
     /// Marginal of y_t (the TTLC distribution).
@@ -120,7 +126,11 @@ impl Gmm2 {
             components: self
                 .components
                 .iter()
-                .map(|c| Component1 { alpha: c.alpha, mu: c.mu[1], sigma: c.sigma[1] })
+                .map(|c| Component1 {
+                    alpha: c.alpha,
+                    mu: c.mu[1],
+                    sigma: c.sigma[1],
+                })
                 .collect(),
         }
     }
@@ -131,7 +141,11 @@ impl Gmm2 {
             components: self
                 .components
                 .iter()
-                .map(|c| Component1 { alpha: c.alpha, mu: c.mu[0], sigma: c.sigma[0] })
+                .map(|c| Component1 {
+                    alpha: c.alpha,
+                    mu: c.mu[0],
+                    sigma: c.sigma[0],
+                })
                 .collect(),
         }
     }
@@ -139,7 +153,11 @@ impl Gmm2 {
     /// Conditional p(y_s | y_t = t): each component's Gaussian conditional, reweighted by how
     /// well the component explains t.
     pub fn conditional_s_given_t(&self, t: f64) -> Gmm1 {
-        let mut w: Vec<f64> = self.components.iter().map(|c| c.alpha * normal_pdf(t, c.mu[1], c.sigma[1])).collect();
+        let mut w: Vec<f64> = self
+            .components
+            .iter()
+            .map(|c| c.alpha * normal_pdf(t, c.mu[1], c.sigma[1]))
+            .collect();
         let total: f64 = w.iter().sum();
         if !(total > 0.0 && total.is_finite()) {
             // t is far from every component: fall back to the nearest in standard units.
@@ -151,7 +169,9 @@ impl Gmm2 {
                 .min_by(|a, b| a.1.total_cmp(&b.1))
                 .map(|(i, _)| i)
                 .unwrap_or(0);
-            w = (0..self.components.len()).map(|i| if i == best { 1.0 } else { 0.0 }).collect();
+            w = (0..self.components.len())
+                .map(|i| if i == best { 1.0 } else { 0.0 })
+                .collect();
         } else {
             w.iter_mut().for_each(|x| *x /= total);
         }
@@ -171,8 +191,11 @@ impl Gmm2 {
 
     /// Mean vector and covariance of the whole mixture.
     pub fn moments(&self) -> (Vector2<f64>, Matrix2<f64>) {
-        let mean: Vector2<f64> =
-            self.components.iter().map(|c| Vector2::new(c.mu[0], c.mu[1]) * c.alpha).sum();
+        let mean: Vector2<f64> = self
+            .components
+            .iter()
+            .map(|c| Vector2::new(c.mu[0], c.mu[1]) * c.alpha)
+            .sum();
         let cov = self
             .components
             .iter()
@@ -213,12 +236,18 @@ fn pick<R: Rng + ?Sized>(rng: &mut R, weights: impl Iterator<Item = f64> + Clone
 impl Gmm1 {
     /// Density.
     pub fn density(&self, x: f64) -> f64 {
-        self.components.iter().map(|c| c.alpha * normal_pdf(x, c.mu, c.sigma)).sum()
+        self.components
+            .iter()
+            .map(|c| c.alpha * normal_pdf(x, c.mu, c.sigma))
+            .sum()
     }
 
     /// Cumulative distribution.
     pub fn cdf(&self, x: f64) -> f64 {
-        self.components.iter().map(|c| c.alpha * normal_cdf(x, c.mu, c.sigma)).sum()
+        self.components
+            .iter()
+            .map(|c| c.alpha * normal_cdf(x, c.mu, c.sigma))
+            .sum()
     }
 
     /// Mean.
@@ -229,13 +258,25 @@ impl Gmm1 {
     /// Standard deviation of the mixture.
     pub fn std(&self) -> f64 {
         let m = self.mean();
-        self.components.iter().map(|c| c.alpha * (c.sigma * c.sigma + (c.mu - m).powi(2))).sum::<f64>().sqrt()
+        self.components
+            .iter()
+            .map(|c| c.alpha * (c.sigma * c.sigma + (c.mu - m).powi(2)))
+            .sum::<f64>()
+            .sqrt()
     }
 
     /// The q-quantile (0 < q < 1), by bisection on the CDF to 1e-9 of the spread.
     pub fn quantile(&self, q: f64) -> f64 {
-        let lo0 = self.components.iter().map(|c| c.mu - 10.0 * c.sigma).fold(f64::INFINITY, f64::min);
-        let hi0 = self.components.iter().map(|c| c.mu + 10.0 * c.sigma).fold(f64::NEG_INFINITY, f64::max);
+        let lo0 = self
+            .components
+            .iter()
+            .map(|c| c.mu - 10.0 * c.sigma)
+            .fold(f64::INFINITY, f64::min);
+        let hi0 = self
+            .components
+            .iter()
+            .map(|c| c.mu + 10.0 * c.sigma)
+            .fold(f64::NEG_INFINITY, f64::max);
         let (mut lo, mut hi) = (lo0, hi0);
         for _ in 0..100 {
             let mid = 0.5 * (lo + hi);
@@ -267,8 +308,18 @@ mod tests {
     fn two_component() -> Gmm2 {
         Gmm2 {
             components: vec![
-                Component2 { alpha: 0.3, mu: [-8.0, 2.0], sigma: [4.0, 0.8], rho: 0.6 },
-                Component2 { alpha: 0.7, mu: [5.0, 3.5], sigma: [2.5, 1.2], rho: -0.3 },
+                Component2 {
+                    alpha: 0.3,
+                    mu: [-8.0, 2.0],
+                    sigma: [4.0, 0.8],
+                    rho: 0.6,
+                },
+                Component2 {
+                    alpha: 0.7,
+                    mu: [5.0, 3.5],
+                    sigma: [2.5, 1.2],
+                    rho: -0.3,
+                },
             ],
         }
     }
@@ -285,9 +336,16 @@ mod tests {
     fn density_matches_matrix_form() {
         let g = two_component();
         for &(ys, yt) in &[(0.0, 0.0), (-8.0, 2.0), (3.3, 4.1), (-20.0, -1.0)] {
-            let want: f64 = g.components.iter().map(|c| c.alpha * density_via_matrix(c, Vector2::new(ys, yt))).sum();
+            let want: f64 = g
+                .components
+                .iter()
+                .map(|c| c.alpha * density_via_matrix(c, Vector2::new(ys, yt)))
+                .sum();
             let got = g.density(ys, yt);
-            assert!((got - want).abs() <= 1e-12 * want.max(1e-300), "{got} vs {want}");
+            assert!(
+                (got - want).abs() <= 1e-12 * want.max(1e-300),
+                "{got} vs {want}"
+            );
         }
     }
 
@@ -349,7 +407,13 @@ mod tests {
         for q in [0.05, 0.5, 0.9] {
             assert!((g.cdf(g.quantile(q)) - q).abs() < 1e-8);
         }
-        let single = Gmm1 { components: vec![Component1 { alpha: 1.0, mu: 2.0, sigma: 0.5 }] };
+        let single = Gmm1 {
+            components: vec![Component1 {
+                alpha: 1.0,
+                mu: 2.0,
+                sigma: 0.5,
+            }],
+        };
         assert!((single.quantile(0.5) - 2.0).abs() < 1e-8);
         // 1.6449 sigma is the 95 % point of a normal.
         assert!((single.quantile(0.95) - (2.0 + 0.5 * 1.644_853_6)).abs() < 1e-6);
@@ -357,7 +421,20 @@ mod tests {
 
     #[test]
     fn from_raw_applies_the_transforms() {
-        let raw = [0.0f32, 1.0, 2.0, 0.0, (0.5f32).ln(), 0.0, 0.0, -1.0, 3.0, 1.0, 0.0, 100.0];
+        let raw = [
+            0.0f32,
+            1.0,
+            2.0,
+            0.0,
+            (0.5f32).ln(),
+            0.0,
+            0.0,
+            -1.0,
+            3.0,
+            1.0,
+            0.0,
+            100.0,
+        ];
         let g = Gmm2::from_raw(&raw);
         assert_eq!(g.components.len(), 2);
         assert!((g.components[0].alpha - 0.5).abs() < 1e-12);

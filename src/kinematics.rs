@@ -37,7 +37,11 @@ pub struct Limits {
 
 impl Default for Limits {
     fn default() -> Self {
-        Limits { max_accel: 4.0, max_decel: 8.0, max_lateral_speed: 3.0 }
+        Limits {
+            max_accel: 4.0,
+            max_decel: 8.0,
+            max_lateral_speed: 3.0,
+        }
     }
 }
 
@@ -64,7 +68,14 @@ pub struct Footprints {
 }
 
 /// Whether two vehicle rectangles (front position y, centre x) overlap.
-pub fn overlap(x1: f64, y1: f64, (l1, w1): (f64, f64), x2: f64, y2: f64, (l2, w2): (f64, f64)) -> bool {
+pub fn overlap(
+    x1: f64,
+    y1: f64,
+    (l1, w1): (f64, f64),
+    x2: f64,
+    y2: f64,
+    (l2, w2): (f64, f64),
+) -> bool {
     let lateral = (x1 - x2).abs() < 0.5 * (w1 + w2);
     let longitudinal = y1 - l1 < y2 && y2 - l2 < y1;
     lateral && longitudinal
@@ -73,13 +84,19 @@ pub fn overlap(x1: f64, y1: f64, (l1, w1): (f64, f64), x2: f64, y2: f64, (l2, w2
 impl Limits {
     /// Checks the kinematic limits of an action on both vehicles, then the overlap of the
     /// resulting state. Returns the first violation found.
-    pub fn check(&self, s: &JointState, a: &[f32; 4], dt: f64, fp: &Footprints) -> Result<JointState, Infeasible> {
+    pub fn check(
+        &self,
+        s: &JointState,
+        a: &[f32; 4],
+        dt: f64,
+        fp: &Footprints,
+    ) -> Result<JointState, Infeasible> {
         for (dx, dv) in [(a[0] as f64, a[1] as f64), (a[2] as f64, a[3] as f64)] {
             let acc = dv / dt;
-            if !(acc <= self.max_accel && acc >= -self.max_decel) {
+            if acc.is_nan() || acc > self.max_accel || acc < -self.max_decel {
                 return Err(Infeasible::Acceleration);
             }
-            if !((dx / dt).abs() <= self.max_lateral_speed) {
+            if dx.is_nan() || (dx / dt).abs() > self.max_lateral_speed {
                 return Err(Infeasible::LateralSpeed);
             }
         }
@@ -87,7 +104,14 @@ impl Limits {
         if next.v_pred < 0.0 || next.v_ref < 0.0 {
             return Err(Infeasible::NegativeSpeed);
         }
-        if overlap(next.x_pred, next.y_pred, fp.pred, next.x_ref, next.y_ref, fp.reference) {
+        if overlap(
+            next.x_pred,
+            next.y_pred,
+            fp.pred,
+            next.x_ref,
+            next.y_ref,
+            fp.reference,
+        ) {
             return Err(Infeasible::Overlap);
         }
         Ok(next)
@@ -112,9 +136,19 @@ mod tests {
     use super::*;
 
     fn s0() -> JointState {
-        JointState { x_pred: 5.25, y_pred: 100.0, v_pred: 20.0, x_ref: 1.75, y_ref: 80.0, v_ref: 10.0 }
+        JointState {
+            x_pred: 5.25,
+            y_pred: 100.0,
+            v_pred: 20.0,
+            x_ref: 1.75,
+            y_ref: 80.0,
+            v_ref: 10.0,
+        }
     }
-    const FP: Footprints = Footprints { pred: (4.5, 1.8), reference: (4.5, 1.8) };
+    const FP: Footprints = Footprints {
+        pred: (4.5, 1.8),
+        reference: (4.5, 1.8),
+    };
 
     #[test]
     fn step_by_hand() {
@@ -132,16 +166,44 @@ mod tests {
     fn feasibility_limits() {
         let l = Limits::default();
         assert!(l.check(&s0(), &[0.1, 0.3, 0.0, 0.0], 0.1, &FP).is_ok()); // 3 m/s^2
-        assert_eq!(l.check(&s0(), &[0.0, 0.5, 0.0, 0.0], 0.1, &FP), Err(Infeasible::Acceleration)); // 5 m/s^2
-        assert_eq!(l.check(&s0(), &[0.0, 0.0, 0.0, -0.9], 0.1, &FP), Err(Infeasible::Acceleration)); // -9 m/s^2
-        assert_eq!(l.check(&s0(), &[0.31, 0.0, 0.0, 0.0], 0.1, &FP), Err(Infeasible::LateralSpeed));
-        assert_eq!(l.check(&s0(), &[f32::NAN, 0.0, 0.0, 0.0], 0.1, &FP), Err(Infeasible::LateralSpeed));
-        assert_eq!(l.check(&s0(), &[0.0, f32::NAN, 0.0, 0.0], 0.1, &FP), Err(Infeasible::Acceleration));
-        let slow = JointState { v_pred: 0.05, ..s0() };
-        assert_eq!(l.check(&slow, &[0.0, -0.1, 0.0, 0.0], 0.1, &FP), Err(Infeasible::NegativeSpeed));
+        assert_eq!(
+            l.check(&s0(), &[0.0, 0.5, 0.0, 0.0], 0.1, &FP),
+            Err(Infeasible::Acceleration)
+        ); // 5 m/s^2
+        assert_eq!(
+            l.check(&s0(), &[0.0, 0.0, 0.0, -0.9], 0.1, &FP),
+            Err(Infeasible::Acceleration)
+        ); // -9 m/s^2
+        assert_eq!(
+            l.check(&s0(), &[0.31, 0.0, 0.0, 0.0], 0.1, &FP),
+            Err(Infeasible::LateralSpeed)
+        );
+        assert_eq!(
+            l.check(&s0(), &[f32::NAN, 0.0, 0.0, 0.0], 0.1, &FP),
+            Err(Infeasible::LateralSpeed)
+        );
+        assert_eq!(
+            l.check(&s0(), &[0.0, f32::NAN, 0.0, 0.0], 0.1, &FP),
+            Err(Infeasible::Acceleration)
+        );
+        let slow = JointState {
+            v_pred: 0.05,
+            ..s0()
+        };
+        assert_eq!(
+            l.check(&slow, &[0.0, -0.1, 0.0, 0.0], 0.1, &FP),
+            Err(Infeasible::NegativeSpeed)
+        );
         // Reference right beside P: overlap.
-        let beside = JointState { x_ref: 5.0, y_ref: 100.5, ..s0() };
-        assert_eq!(l.check(&beside, &[0.0; 4], 0.1, &FP), Err(Infeasible::Overlap));
+        let beside = JointState {
+            x_ref: 5.0,
+            y_ref: 100.5,
+            ..s0()
+        };
+        assert_eq!(
+            l.check(&beside, &[0.0; 4], 0.1, &FP),
+            Err(Infeasible::Overlap)
+        );
         let c = l.clamp(&slow, &[0.5, -0.9, -0.5, 0.9], 0.1);
         assert_eq!(c, [0.3, -0.05, -0.3, 0.4]);
     }

@@ -35,6 +35,11 @@ enum Command {
         #[arg(long, default_value_t = 0)]
         workers: usize,
     },
+    /// Exit 0 if the server at ADDR answers 200 on /readyz (container HEALTHCHECK; no curl needed).
+    Healthcheck {
+        /// host:port of the server; default 127.0.0.1 and $SCENECAST_PORT (else 8080).
+        addr: Option<String>,
+    },
     /// Write untrained ONNX models of the right shapes (tests, benchmarks).
     SynthModels {
         /// Output directory.
@@ -48,8 +53,11 @@ enum Command {
 
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
-    let sub = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr);
+    let filter =
+        tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
+    let sub = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr);
     if cli.log_json {
         sub.json().init();
     } else {
@@ -57,23 +65,68 @@ fn main() -> anyhow::Result<()> {
     }
     match cli.command {
         Command::Serve(args) => {
-            let rt = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+            let rt = tokio::runtime::Builder::new_multi_thread()
+                .enable_all()
+                .build()?;
             rt.block_on(server::serve(args))
         }
-        Command::Predict { request, models, workers } => {
-            let body = std::fs::read(&request).with_context(|| format!("reading {}", request.display()))?;
+        Command::Predict {
+            request,
+            models,
+            workers,
+        } => {
+            let body = std::fs::read(&request)
+                .with_context(|| format!("reading {}", request.display()))?;
             let req = PredictRequest::from_json(&body)?.validate(&RequestLimits::default())?;
             let set = ModelSet::load(&models)?;
-            let workers = if workers == 0 { std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1) } else { workers };
+            let workers = if workers == 0 {
+                std::thread::available_parallelism()
+                    .map(|n| n.get())
+                    .unwrap_or(1)
+            } else {
+                workers
+            };
             let p = Predictor::new(Arc::new(set), workers)?;
             let resp = p.predict(&req)?;
             println!("{}", serde_json::to_string(&resp)?);
             Ok(())
         }
+        Command::Healthcheck { addr } => {
+            let port = std::env::var("SCENECAST_PORT").unwrap_or_else(|_| "8080".into());
+            healthcheck(&addr.unwrap_or_else(|| format!("127.0.0.1:{port}")))
+        }
         Command::SynthModels { out, seed } => {
-            scenecast::modelgen::write_models(&out, &scenecast::modelgen::GenSpec { seed, ..Default::default() })?;
+            scenecast::modelgen::write_models(
+                &out,
+                &scenecast::modelgen::GenSpec {
+                    seed,
+                    ..Default::default()
+                },
+            )?;
             eprintln!("wrote untrained models to {}", out.display());
             Ok(())
         }
     }
+}
+
+/// A minimal HTTP/1.0 GET of /readyz with a short timeout.
+fn healthcheck(addr: &str) -> anyhow::Result<()> {
+    use std::io::{Read, Write};
+    use std::net::ToSocketAddrs;
+    let timeout = std::time::Duration::from_secs(2);
+    let sock = addr
+        .to_socket_addrs()?
+        .next()
+        .context("address does not resolve")?;
+    let mut stream = std::net::TcpStream::connect_timeout(&sock, timeout)?;
+    stream.set_read_timeout(Some(timeout))?;
+    write!(stream, "GET /readyz HTTP/1.0\r\nHost: {addr}\r\n\r\n")?;
+    let mut head = [0u8; 12];
+    stream.read_exact(&mut head)?;
+    anyhow::ensure!(
+        head.starts_with(b"HTTP/1.") && &head[9..12] == b"200",
+        "not ready: {}",
+        String::from_utf8_lossy(&head)
+    );
+    Ok(())
 }

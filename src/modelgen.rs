@@ -32,7 +32,12 @@ pub struct GenSpec {
 
 impl Default for GenSpec {
     fn default() -> Self {
-        GenSpec { simp_hidden: 400, decoder_hidden: 128, n_components: 3, seed: 1 }
+        GenSpec {
+            simp_hidden: 400,
+            decoder_hidden: 128,
+            n_components: 3,
+            seed: 1,
+        }
     }
 }
 
@@ -57,8 +62,14 @@ fn value_info(name: &str, width: usize) -> pb::ValueInfoProto {
                 elem_type: FLOAT,
                 shape: Some(pb::TensorShapeProto {
                     dim: vec![
-                        Dimension { value: Some(Value::DimParam("N".into())), ..Default::default() },
-                        Dimension { value: Some(Value::DimValue(width as i64)), ..Default::default() },
+                        Dimension {
+                            value: Some(Value::DimParam("N".into())),
+                            ..Default::default()
+                        },
+                        Dimension {
+                            value: Some(Value::DimValue(width as i64)),
+                            ..Default::default()
+                        },
                     ],
                 }),
             })),
@@ -80,7 +91,12 @@ fn node(op: &str, inputs: &[&str], output: &str, attrs: Vec<pb::AttributeProto>)
 }
 
 fn int_attr(name: &str, v: i64) -> pb::AttributeProto {
-    pb::AttributeProto { name: name.into(), r#type: 2, i: v, ..Default::default() }
+    pb::AttributeProto {
+        name: name.into(),
+        r#type: 2,
+        i: v,
+        ..Default::default()
+    }
 }
 
 /// A graph under construction: nodes, initializers, and a name counter.
@@ -97,9 +113,19 @@ impl Builder {
     }
 
     /// Dense layer: x [N, i] @ W [i, o] + b, with uniform Glorot weights times `gain`.
-    fn dense(&mut self, x: &str, name: &str, i: usize, o: usize, gain: f32, bias: Vec<f32>) -> String {
+    fn dense(
+        &mut self,
+        x: &str,
+        name: &str,
+        i: usize,
+        o: usize,
+        gain: f32,
+        bias: Vec<f32>,
+    ) -> String {
         let bound = gain * (6.0 / (i + o) as f32).sqrt();
-        let w: Vec<f32> = (0..i * o).map(|_| self.rng.random_range(-bound..bound)).collect();
+        let w: Vec<f32> = (0..i * o)
+            .map(|_| self.rng.random_range(-bound..bound))
+            .collect();
         let wn = self.constant(&format!("{name}.weight"), &[i, o], w);
         let bn = self.constant(&format!("{name}.bias"), &[o], bias);
         self.nodes.push(node("Gemm", &[x, &wn, &bn], name, vec![]));
@@ -119,11 +145,19 @@ impl Builder {
         self.op("Div", &[&c, &s], &format!("{prefix}.normalised"))
     }
 
-    fn finish(self, name: &str, inputs: Vec<pb::ValueInfoProto>, output: pb::ValueInfoProto) -> Vec<u8> {
+    fn finish(
+        self,
+        name: &str,
+        inputs: Vec<pb::ValueInfoProto>,
+        output: pb::ValueInfoProto,
+    ) -> Vec<u8> {
         let model = pb::ModelProto {
             ir_version: 8,
             producer_name: "scenecast-modelgen".into(),
-            opset_import: vec![pb::OperatorSetIdProto { domain: String::new(), version: 17 }],
+            opset_import: vec![pb::OperatorSetIdProto {
+                domain: String::new(),
+                version: 17,
+            }],
             graph: Some(pb::GraphProto {
                 name: name.into(),
                 node: self.nodes,
@@ -156,12 +190,23 @@ fn simp_norm() -> (Vec<f32>, Vec<f32>) {
 
 /// SIMP: normalise -> 3 x (dense 400, tanh) -> dense head in raw units.
 fn simp_model(spec: &GenSpec) -> Vec<u8> {
-    let mut b = Builder { nodes: vec![], inits: vec![], rng: ChaCha8Rng::seed_from_u64(spec.seed) };
+    let mut b = Builder {
+        nodes: vec![],
+        inits: vec![],
+        rng: ChaCha8Rng::seed_from_u64(spec.seed),
+    };
     let (mean, std) = simp_norm();
     let mut x = b.normalise("features", "input", mean, std);
     let mut width = N_SIMP_FEATURES;
     for l in 0..3 {
-        let d = b.dense(&x, &format!("hidden{l}"), width, spec.simp_hidden, 1.0, vec![0.0; spec.simp_hidden]);
+        let d = b.dense(
+            &x,
+            &format!("hidden{l}"),
+            width,
+            spec.simp_hidden,
+            1.0,
+            vec![0.0; spec.simp_hidden],
+        );
         x = b.op("Tanh", &[&d], &format!("hidden{l}.tanh"));
         width = spec.simp_hidden;
     }
@@ -175,17 +220,32 @@ fn simp_model(spec: &GenSpec) -> Vec<u8> {
                 MotionModel::Keep => -30.0,
                 _ => 8.0,
             };
-            bias.extend_from_slice(&[0.0, ys, 2.0 + m as f32 * 0.5, (6.0f32).ln(), (0.8f32).ln(), 0.0]);
+            bias.extend_from_slice(&[
+                0.0,
+                ys,
+                2.0 + m as f32 * 0.5,
+                (6.0f32).ln(),
+                (0.8f32).ln(),
+                0.0,
+            ]);
         }
     }
     let out_w = N_AREAS + N_AREAS * spec.n_components * RAW_PER_COMPONENT;
     b.dense(&x, "simp_out", width, out_w, 0.1, bias);
-    b.finish("simp", vec![value_info("features", N_SIMP_FEATURES)], value_info("simp_out", out_w))
+    b.finish(
+        "simp",
+        vec![value_info("features", N_SIMP_FEATURES)],
+        value_info("simp_out", out_w),
+    )
 }
 
 /// Decoder: normalise condition -> concat z -> 2 x (dense 128, tanh) -> dense -> action scale.
 fn decoder_model(spec: &GenSpec, kind: MotionModel, seed: u64) -> Vec<u8> {
-    let mut b = Builder { nodes: vec![], inits: vec![], rng: ChaCha8Rng::seed_from_u64(seed) };
+    let mut b = Builder {
+        nodes: vec![],
+        inits: vec![],
+        rng: ChaCha8Rng::seed_from_u64(seed),
+    };
     let names = features::condition_names(kind);
     let (mean, std): (Vec<f32>, Vec<f32>) = names
         .iter()
@@ -199,11 +259,23 @@ fn decoder_model(spec: &GenSpec, kind: MotionModel, seed: u64) -> Vec<u8> {
         })
         .unzip();
     let c = b.normalise("cond", "cond", mean, std);
-    b.nodes.push(node("Concat", &[&c, "z"], "joined", vec![int_attr("axis", 1)]));
+    b.nodes.push(node(
+        "Concat",
+        &[&c, "z"],
+        "joined",
+        vec![int_attr("axis", 1)],
+    ));
     let mut x = "joined".to_string();
     let mut width = names.len() + N_LATENT;
     for l in 0..2 {
-        let d = b.dense(&x, &format!("dec{l}"), width, spec.decoder_hidden, 1.0, vec![0.0; spec.decoder_hidden]);
+        let d = b.dense(
+            &x,
+            &format!("dec{l}"),
+            width,
+            spec.decoder_hidden,
+            1.0,
+            vec![0.0; spec.decoder_hidden],
+        );
         x = b.op("Tanh", &[&d], &format!("dec{l}.tanh"));
         width = spec.decoder_hidden;
     }
@@ -233,7 +305,10 @@ fn decoder_model(spec: &GenSpec, kind: MotionModel, seed: u64) -> Vec<u8> {
 
 /// Writes SIMP, the four decoders and `manifest.json` into `dir`.
 pub fn write_models(dir: &Path, spec: &GenSpec) -> Result<()> {
-    let io = |p: &Path, e| Error::Io { path: p.display().to_string(), source: e };
+    let io = |p: &Path, e| Error::Io {
+        path: p.display().to_string(),
+        source: e,
+    };
     std::fs::create_dir_all(dir).map_err(|e| io(dir, e))?;
     let write = |name: &str, bytes: Vec<u8>| {
         let p = dir.join(name);
@@ -243,7 +318,10 @@ pub fn write_models(dir: &Path, spec: &GenSpec) -> Result<()> {
     let mut decoders = BTreeMap::new();
     for (i, kind) in MotionModel::ALL.into_iter().enumerate() {
         let file = format!("{}_decoder.onnx", kind.name());
-        write(&file, decoder_model(spec, kind, spec.seed.wrapping_add(1 + i as u64)))?;
+        write(
+            &file,
+            decoder_model(spec, kind, spec.seed.wrapping_add(1 + i as u64)),
+        )?;
         decoders.insert(
             kind.name().to_string(),
             DecoderSpec {
@@ -271,7 +349,9 @@ pub fn write_models(dir: &Path, spec: &GenSpec) -> Result<()> {
         decoders,
         extra: BTreeMap::from([(
             "note".to_string(),
-            serde_json::Value::String("untrained random weights of the right shapes (scenecast synth-models)".into()),
+            serde_json::Value::String(
+                "untrained random weights of the right shapes (scenecast synth-models)".into(),
+            ),
         )]),
     };
     let text = serde_json::to_string_pretty(&manifest).map_err(|e| Error::Model(e.to_string()))?;

@@ -70,7 +70,10 @@ pub struct Manifest {
 impl Manifest {
     /// Reads and parses a manifest file.
     pub fn read(path: &Path) -> Result<Manifest> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::Io { path: path.display().to_string(), source: e })?;
+        let text = std::fs::read_to_string(path).map_err(|e| Error::Io {
+            path: path.display().to_string(),
+            source: e,
+        })?;
         serde_json::from_str(&text).map_err(|e| Error::Model(format!("{}: {e}", path.display())))
     }
 
@@ -83,18 +86,31 @@ impl Manifest {
             )));
         }
         if self.feature_names != *SIMP_FEATURES {
-            return Err(Error::Model("manifest feature_names differ from this build's SIMP features".into()));
+            return Err(Error::Model(
+                "manifest feature_names differ from this build's SIMP features".into(),
+            ));
         }
         for m in MotionModel::ALL {
             if let Some(d) = self.decoders.get(m.name()) {
                 if d.condition_names != features::condition_names(m) {
-                    return Err(Error::Model(format!("decoder `{}`: condition_names differ from this build", m.name())));
+                    return Err(Error::Model(format!(
+                        "decoder `{}`: condition_names differ from this build",
+                        m.name()
+                    )));
                 }
                 if d.latent_dim != features::N_LATENT {
-                    return Err(Error::Model(format!("decoder `{}`: latent_dim {} != {}", m.name(), d.latent_dim, features::N_LATENT)));
+                    return Err(Error::Model(format!(
+                        "decoder `{}`: latent_dim {} != {}",
+                        m.name(),
+                        d.latent_dim,
+                        features::N_LATENT
+                    )));
                 }
             } else if m != MotionModel::PassNoTime {
-                return Err(Error::Model(format!("manifest has no `{}` decoder", m.name())));
+                return Err(Error::Model(format!(
+                    "manifest has no `{}` decoder",
+                    m.name()
+                )));
             }
         }
         Ok(())
@@ -112,13 +128,22 @@ pub struct OnnxModel {
 impl OnnxModel {
     /// Loads `path`, checking the inputs are `[N, width]` with the given names and widths and
     /// the first output is `output` with `output_width` columns for any batch size.
-    pub fn load(path: &Path, inputs: &[(&str, usize)], output: &str, output_width: usize) -> Result<OnnxModel> {
+    pub fn load(
+        path: &Path,
+        inputs: &[(&str, usize)],
+        output: &str,
+        output_width: usize,
+    ) -> Result<OnnxModel> {
         let shown = path.display().to_string();
         let err = |e: TractError| Error::Model(format!("{shown}: {e:#}"));
         let mut model = tract_onnx::onnx().model_for_path(path).map_err(err)?;
         let batch = model.symbols.sym("N");
-        let in_names: Vec<String> =
-            model.input_outlets().map_err(err)?.iter().map(|o| model.node(o.node).name.clone()).collect();
+        let in_names: Vec<String> = model
+            .input_outlets()
+            .map_err(err)?
+            .iter()
+            .map(|o| model.node(o.node).name.clone())
+            .collect();
         if in_names.len() != inputs.len() || in_names.iter().zip(inputs).any(|(a, (b, _))| a != b) {
             return Err(Error::Model(format!(
                 "{shown}: inputs are {in_names:?}, the manifest says {:?}",
@@ -127,22 +152,37 @@ impl OnnxModel {
         }
         for (i, (_, w)) in inputs.iter().enumerate() {
             model
-                .set_input_fact(i, InferenceFact::dt_shape(f32::datum_type(), tvec![batch.to_dim(), w.to_dim()]))
+                .set_input_fact(
+                    i,
+                    InferenceFact::dt_shape(f32::datum_type(), tvec![batch.to_dim(), w.to_dim()]),
+                )
                 .map_err(err)?;
         }
-        let out_names: Vec<String> =
-            model.output_outlets().map_err(err)?.iter().map(|o| model.node(o.node).name.clone()).collect();
+        let out_names: Vec<String> = model
+            .output_outlets()
+            .map_err(err)?
+            .iter()
+            .map(|o| model.node(o.node).name.clone())
+            .collect();
         if out_names.first().map(|s| s.as_str()) != Some(output) {
-            return Err(Error::Model(format!("{shown}: outputs are {out_names:?}, the manifest says `{output}`")));
+            return Err(Error::Model(format!(
+                "{shown}: outputs are {out_names:?}, the manifest says `{output}`"
+            )));
         }
         let typed = model.into_optimized().map_err(err)?;
         let fact = typed.output_fact(0).map_err(err)?.clone();
         let dims: Vec<String> = fact.shape.iter().map(|d| d.to_string()).collect();
         if fact.shape.len() != 2 || fact.shape[1] != output_width.to_dim() {
-            return Err(Error::Model(format!("{shown}: output shape {dims:?}, expected [N, {output_width}]")));
+            return Err(Error::Model(format!(
+                "{shown}: output shape {dims:?}, expected [N, {output_width}]"
+            )));
         }
         let plan = typed.into_runnable().map_err(err)?;
-        Ok(OnnxModel { plan, input_widths: inputs.iter().map(|i| i.1).collect(), output_width })
+        Ok(OnnxModel {
+            plan,
+            input_widths: inputs.iter().map(|i| i.1).collect(),
+            output_width,
+        })
     }
 
     /// A fresh execution state; keep one per worker and reuse it across calls.
@@ -151,7 +191,12 @@ impl OnnxModel {
     }
 
     /// Runs a batch of `n` rows; `inputs[i]` holds `n * input_widths[i]` values, row-major.
-    pub fn run(&self, state: &mut TypedSimpleState, n: usize, inputs: &[&[f32]]) -> Result<Vec<f32>> {
+    pub fn run(
+        &self,
+        state: &mut TypedSimpleState,
+        n: usize,
+        inputs: &[&[f32]],
+    ) -> Result<Vec<f32>> {
         let mut tv: TVec<TValue> = tvec![];
         for (data, &w) in inputs.iter().zip(&self.input_widths) {
             debug_assert_eq!(data.len(), n * w);
@@ -161,7 +206,11 @@ impl OnnxModel {
         let plain = out[0].try_as_plain_ram()?;
         let view = plain.as_slice::<f32>()?;
         if view.len() != n * self.output_width {
-            return Err(Error::Inference(format!("output has {} values, expected {}", view.len(), n * self.output_width)));
+            return Err(Error::Inference(format!(
+                "output has {} values, expected {}",
+                view.len(),
+                n * self.output_width
+            )));
         }
         Ok(view.to_vec())
     }
@@ -197,11 +246,18 @@ impl ModelSet {
                 decoders.insert(m, Decoder::load(dir, m, spec)?);
             }
         }
-        Ok(ModelSet { manifest, dir: dir.to_path_buf(), simp, decoders })
+        Ok(ModelSet {
+            manifest,
+            dir: dir.to_path_buf(),
+            simp,
+            decoders,
+        })
     }
 
     /// The decoder of a motion model.
     pub fn decoder(&self, m: MotionModel) -> Result<&Decoder> {
-        self.decoders.get(&m).ok_or_else(|| Error::Model(format!("no `{}` decoder loaded", m.name())))
+        self.decoders
+            .get(&m)
+            .ok_or_else(|| Error::Model(format!("no `{}` decoder loaded", m.name())))
     }
 }

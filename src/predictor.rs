@@ -2,8 +2,8 @@
 //! CVAE decoders -> response. The server and the `predict` CLI both call [`Predictor::predict`].
 
 use crate::api::{
-    AreaPrediction, Distribution1, Field, OutputOptions, PredictResponse, Reference, Sample, TargetPrediction, Track,
-    ValidRequest,
+    AreaPrediction, Distribution1, Field, OutputOptions, PredictResponse, Reference, Sample,
+    TargetPrediction, Track, ValidRequest,
 };
 use crate::areas::{self, Agent, InsertionArea, N_AREAS, Neighbours};
 use crate::error::{Error, Result};
@@ -56,7 +56,9 @@ impl Predictor {
         let mut masks = Vec::with_capacity(req.targets.len());
         let mut prepared = Vec::with_capacity(req.targets.len());
         for id in &req.targets {
-            let p = scene.get(*id).ok_or_else(|| Error::field("targets", format!("no vehicle with id {id}")))?;
+            let p = scene
+                .get(*id)
+                .ok_or_else(|| Error::field("targets", format!("no vehicle with id {id}")))?;
             let n = Neighbours::find(scene, p);
             let areas = areas::insertion_areas(scene, p, &n);
             feats.push(features::simp_features(&scene.road, p, &n));
@@ -69,7 +71,14 @@ impl Predictor {
             .zip(outs)
             .map(|((p, areas), simp)| {
                 let n = sampler::allocate(&simp.weights, req.samples, req.sampler.min_weight);
-                TargetPlan { id: p.id, lane: p.lane, pred: Agent::of(p), areas, simp, n }
+                TargetPlan {
+                    id: p.id,
+                    lane: p.lane,
+                    pred: Agent::of(p),
+                    areas,
+                    simp,
+                    n,
+                }
             })
             .collect();
 
@@ -77,7 +86,11 @@ impl Predictor {
         let tasks: Vec<(usize, usize)> = plans
             .iter()
             .enumerate()
-            .flat_map(|(t, plan)| (0..N_AREAS).filter(move |&a| plan.n[a] > 0).map(move |a| (t, a)))
+            .flat_map(|(t, plan)| {
+                (0..N_AREAS)
+                    .filter(move |&a| plan.n[a] > 0)
+                    .map(move |a| (t, a))
+            })
             .collect();
         let results: Vec<Result<AreaSamples>> = self.pool.install(|| {
             tasks
@@ -98,7 +111,10 @@ impl Predictor {
                 })
                 .collect()
         });
-        let mut sampled: Vec<Vec<Option<AreaSamples>>> = plans.iter().map(|_| (0..N_AREAS).map(|_| None).collect()).collect();
+        let mut sampled: Vec<Vec<Option<AreaSamples>>> = plans
+            .iter()
+            .map(|_| (0..N_AREAS).map(|_| None).collect())
+            .collect();
         for (&(t, a), r) in tasks.iter().zip(results) {
             sampled[t][a] = Some(r?);
         }
@@ -119,7 +135,12 @@ impl Predictor {
                     })
                     .collect();
                 total.add(&target_redraws);
-                TargetPrediction { id: plan.id, lane: plan.lane, areas, redraws: target_redraws }
+                TargetPrediction {
+                    id: plan.id,
+                    lane: plan.lane,
+                    areas,
+                    redraws: target_redraws,
+                }
             })
             .collect();
         Ok(PredictResponse {
@@ -136,7 +157,12 @@ impl Predictor {
     }
 }
 
-fn area_prediction(plan: &TargetPlan, a: usize, s: Option<&AreaSamples>, out: &OutputOptions) -> AreaPrediction {
+fn area_prediction(
+    plan: &TargetPlan,
+    a: usize,
+    s: Option<&AreaSamples>,
+    out: &OutputOptions,
+) -> AreaPrediction {
     let area = &plan.areas[a];
     let mut p = AreaPrediction {
         area: area.area.number(),
@@ -158,7 +184,13 @@ fn area_prediction(plan: &TargetPlan, a: usize, s: Option<&AreaSamples>, out: &O
         return p;
     }
     let gmm = &plan.simp.gmms[a];
-    p.reference = area.reference.map(|r| Reference { id: r.id, is_virtual: r.is_virtual(), x: r.x, y: r.y, speed: r.speed });
+    p.reference = area.reference.map(|r| Reference {
+        id: r.id,
+        is_virtual: r.is_virtual(),
+        x: r.x,
+        y: r.y,
+        speed: r.speed,
+    });
     p.ttlc = Some(Distribution1::from(&gmm.marginal_t()));
     p.destination = Some(Distribution1::from(&gmm.marginal_s()));
     p.gmm = Some(gmm.components.clone());
@@ -167,16 +199,32 @@ fn area_prediction(plan: &TargetPlan, a: usize, s: Option<&AreaSamples>, out: &O
     if out.summaries {
         p.summary = Some(sampler::summarise(samples));
     }
-    let keep = out.samples_per_area.unwrap_or(usize::MAX).min(samples.len());
+    let keep = out
+        .samples_per_area
+        .unwrap_or(usize::MAX)
+        .min(samples.len());
     if out.samples_per_area != Some(0) {
-        p.samples = Some(samples[..keep].iter().map(|t| sample_json(t, out)).collect());
+        p.samples = Some(
+            samples[..keep]
+                .iter()
+                .map(|t| sample_json(t, out))
+                .collect(),
+        );
     }
     p
 }
 
 fn track(points: &[[f32; 3]], fields: &[Field]) -> Track {
-    let col = |f: Field, i: usize| fields.contains(&f).then(|| points.iter().map(|p| p[i]).collect());
-    Track { x: col(Field::X, 0), y: col(Field::Y, 1), speed: col(Field::Speed, 2) }
+    let col = |f: Field, i: usize| {
+        fields
+            .contains(&f)
+            .then(|| points.iter().map(|p| p[i]).collect())
+    };
+    Track {
+        x: col(Field::X, 0),
+        y: col(Field::Y, 1),
+        speed: col(Field::Speed, 2),
+    }
 }
 
 fn sample_json(t: &Trajectory, out: &OutputOptions) -> Sample {
@@ -184,6 +232,8 @@ fn sample_json(t: &Trajectory, out: &OutputOptions) -> Sample {
         ttlc: t.ttlc as f32,
         reached: t.reached,
         pred: track(&t.pred, &out.fields),
-        reference: out.include_reference.then(|| track(&t.reference, &out.fields)),
+        reference: out
+            .include_reference
+            .then(|| track(&t.reference, &out.fields)),
     }
 }

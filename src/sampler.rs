@@ -126,7 +126,10 @@ pub struct AreaSamples {
 /// others' weights are renormalised and rounded by largest remainder (ties to the lower area
 /// index), so the counts sum to exactly N_s whenever some area qualifies.
 pub fn allocate(weights: &[f64], n_samples: usize, min_weight: f64) -> Vec<usize> {
-    let kept: Vec<f64> = weights.iter().map(|&w| if w >= min_weight && w > 0.0 { w } else { 0.0 }).collect();
+    let kept: Vec<f64> = weights
+        .iter()
+        .map(|&w| if w >= min_weight && w > 0.0 { w } else { 0.0 })
+        .collect();
     let total: f64 = kept.iter().sum();
     if total <= 0.0 {
         return vec![0; weights.len()];
@@ -135,7 +138,11 @@ pub fn allocate(weights: &[f64], n_samples: usize, min_weight: f64) -> Vec<usize
     let mut n: Vec<usize> = exact.iter().map(|e| e.floor() as usize).collect();
     let mut left = n_samples - n.iter().sum::<usize>();
     let mut order: Vec<usize> = (0..weights.len()).filter(|&a| kept[a] > 0.0).collect();
-    order.sort_by(|&a, &b| (exact[b] - exact[b].floor()).total_cmp(&(exact[a] - exact[a].floor())).then(a.cmp(&b)));
+    order.sort_by(|&a, &b| {
+        (exact[b] - exact[b].floor())
+            .total_cmp(&(exact[a] - exact[a].floor()))
+            .then(a.cmp(&b))
+    });
     for &a in order.iter().cycle() {
         if left == 0 {
             break;
@@ -149,7 +156,8 @@ pub fn allocate(weights: &[f64], n_samples: usize, min_weight: f64) -> Vec<usize
 /// A stream seed for one (target, area) task, mixed with SplitMix64 so neighbouring seeds
 /// give unrelated streams.
 pub fn task_seed(seed: u64, target_index: usize, area_index: usize) -> u64 {
-    let mut z = seed ^ ((target_index as u64) << 8 | area_index as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    let mut z =
+        seed ^ ((target_index as u64) << 8 | area_index as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     z ^ (z >> 31)
@@ -189,15 +197,24 @@ fn draw_z(rng: &mut ChaCha8Rng, out: &mut [f32]) {
 }
 
 /// Runs Algorithm 1 for one area.
-pub fn sample_area(task: &AreaTask<'_>, decoder: &Decoder, opts: &SamplerOptions) -> Result<AreaSamples> {
+pub fn sample_area(
+    task: &AreaTask<'_>,
+    decoder: &Decoder,
+    opts: &SamplerOptions,
+) -> Result<AreaSamples> {
     let mut rng = ChaCha8Rng::seed_from_u64(task.seed);
     let mut redraws = Redraws::default();
     let Some(reference) = task.area.reference else {
-        return Ok(AreaSamples { samples: vec![], redraws });
+        return Ok(AreaSamples {
+            samples: vec![],
+            redraws,
+        });
     };
     let model = decoder.kind();
-    let footprints =
-        Footprints { pred: (task.pred.length, task.pred.width), reference: (reference.length, reference.width) };
+    let footprints = Footprints {
+        pred: (task.pred.length, task.pred.width),
+        reference: (reference.length, reference.width),
+    };
     let observed0: [Option<Agent>; 2] = task.area.observed;
     let ttlc_marginal = task.gmm.marginal_t();
     let horizon = task.horizon_steps as f64 * DT;
@@ -247,14 +264,24 @@ pub fn sample_area(task: &AreaTask<'_>, decoder: &Decoder, opts: &SamplerOptions
         let mut z = Vec::with_capacity(roll.len() * N_LATENT);
         for j in 0..max_steps {
             let t_now = j as f64 * DT;
-            let observed: [Option<Observed>; 2] =
-                observed0.map(|o| o.map(|o| Observed { y: o.y + o.speed * t_now, speed: o.speed }));
+            let observed: [Option<Observed>; 2] = observed0.map(|o| {
+                o.map(|o| Observed {
+                    y: o.y + o.speed * t_now,
+                    speed: o.speed,
+                })
+            });
             let active: Vec<usize> = (0..roll.len()).filter(|&i| roll[i].steps > j).collect();
             cond.clear();
             cond.resize(active.len() * cl, 0.0);
             for (k, &i) in active.iter().enumerate() {
                 let t_rem = roll[i].ttlc - t_now;
-                features::cvae_condition(model, &roll[i].state, &observed, t_rem, &mut cond[k * cl..(k + 1) * cl]);
+                features::cvae_condition(
+                    model,
+                    &roll[i].state,
+                    &observed,
+                    t_rem,
+                    &mut cond[k * cl..(k + 1) * cl],
+                );
             }
             z.clear();
             z.resize(active.len() * N_LATENT, 0.0);
@@ -263,7 +290,11 @@ pub fn sample_area(task: &AreaTask<'_>, decoder: &Decoder, opts: &SamplerOptions
             // Rows (positions in `active`) whose action is not yet feasible.
             let mut bad: Vec<usize> = Vec::new();
             let mut next: Vec<Option<JointState>> = vec![None; active.len()];
-            let check = |k: usize, actions: &[f32], next: &mut Vec<Option<JointState>>, i: usize, roll: &Vec<Rollout>| {
+            let check = |k: usize,
+                         actions: &[f32],
+                         next: &mut Vec<Option<JointState>>,
+                         i: usize,
+                         roll: &Vec<Rollout>| {
                 let a: [f32; N_ACTION] = std::array::from_fn(|c| actions[k * N_ACTION + c]);
                 match opts.limits.check(&roll[i].state, &a, DT, &footprints) {
                     Ok(s) => {
@@ -290,7 +321,8 @@ pub fn sample_area(task: &AreaTask<'_>, decoder: &Decoder, opts: &SamplerOptions
                 draw_z(&mut rng, &mut z2);
                 let a2 = session.decode(bad.len(), &c2, &z2)?;
                 for (r, &k) in bad.iter().enumerate() {
-                    actions[k * N_ACTION..(k + 1) * N_ACTION].copy_from_slice(&a2[r * N_ACTION..(r + 1) * N_ACTION]);
+                    actions[k * N_ACTION..(k + 1) * N_ACTION]
+                        .copy_from_slice(&a2[r * N_ACTION..(r + 1) * N_ACTION]);
                 }
                 bad.retain(|&k| !check(k, &actions, &mut next, active[k], &roll));
             }
@@ -302,7 +334,14 @@ pub fn sample_area(task: &AreaTask<'_>, decoder: &Decoder, opts: &SamplerOptions
                 let a: [f32; N_ACTION] = std::array::from_fn(|c| actions[k * N_ACTION + c]);
                 let a = opts.limits.clamp(&roll[i].state, &a, DT);
                 let s = kinematics::step(&roll[i].state, &a, DT);
-                if kinematics::overlap(s.x_pred, s.y_pred, footprints.pred, s.x_ref, s.y_ref, footprints.reference) {
+                if kinematics::overlap(
+                    s.x_pred,
+                    s.y_pred,
+                    footprints.pred,
+                    s.x_ref,
+                    s.y_ref,
+                    footprints.reference,
+                ) {
                     roll[i].overlapped = true;
                 }
                 next[k] = Some(s);
@@ -311,8 +350,10 @@ pub fn sample_area(task: &AreaTask<'_>, decoder: &Decoder, opts: &SamplerOptions
                 let s = next[k].unwrap_or(roll[i].state);
                 let r = &mut roll[i];
                 r.state = s;
-                r.pred.push([s.x_pred as f32, s.y_pred as f32, s.v_pred as f32]);
-                r.reference.push([s.x_ref as f32, s.y_ref as f32, s.v_ref as f32]);
+                r.pred
+                    .push([s.x_pred as f32, s.y_pred as f32, s.v_pred as f32]);
+                r.reference
+                    .push([s.x_ref as f32, s.y_ref as f32, s.v_ref as f32]);
             }
         }
         let last_round = round == opts.max_sample_redraws;
@@ -342,7 +383,12 @@ pub fn sample_area(task: &AreaTask<'_>, decoder: &Decoder, opts: &SamplerOptions
     let samples = done
         .into_iter()
         .flatten()
-        .map(|r| Trajectory { ttlc: r.ttlc, reached: r.reached, pred: r.pred, reference: r.reference })
+        .map(|r| Trajectory {
+            ttlc: r.ttlc,
+            reached: r.reached,
+            pred: r.pred,
+            reference: r.reference,
+        })
         .collect();
     Ok(AreaSamples { samples, redraws })
 }
@@ -367,8 +413,11 @@ pub fn summarise(samples: &[Trajectory]) -> StepSummary {
     let steps = samples.iter().map(|s| s.pred.len()).max().unwrap_or(0);
     let mut out = StepSummary::default();
     for k in 0..steps {
-        let pts: Vec<(f64, f64)> =
-            samples.iter().filter_map(|s| s.pred.get(k)).map(|p| (p[0] as f64, p[1] as f64)).collect();
+        let pts: Vec<(f64, f64)> = samples
+            .iter()
+            .filter_map(|s| s.pred.get(k))
+            .map(|p| (p[0] as f64, p[1] as f64))
+            .collect();
         let n = pts.len() as f64;
         let mx = pts.iter().map(|p| p.0).sum::<f64>() / n;
         let my = pts.iter().map(|p| p.1).sum::<f64>() / n;
@@ -382,7 +431,8 @@ pub fn summarise(samples: &[Trajectory]) -> StepSummary {
         out.n.push(pts.len() as u32);
         out.x.push(mx as f32);
         out.y.push(my as f32);
-        out.cov.push([(xx / n) as f32, (xy / n) as f32, (yy / n) as f32]);
+        out.cov
+            .push([(xx / n) as f32, (xy / n) as f32, (yy / n) as f32]);
     }
     out
 }
@@ -393,9 +443,15 @@ mod tests {
 
     #[test]
     fn allocation_sums_to_ns_and_respects_threshold() {
-        assert_eq!(allocate(&[0.5, 0.25, 0.0, 0.0, 0.25], 128, 0.01), vec![64, 32, 0, 0, 32]);
+        assert_eq!(
+            allocate(&[0.5, 0.25, 0.0, 0.0, 0.25], 128, 0.01),
+            vec![64, 32, 0, 0, 32]
+        );
         // 1/3 each: 42.67 -> two areas get 43, by lower index on ties.
-        assert_eq!(allocate(&[1.0 / 3.0, 1.0 / 3.0, 1.0 / 3.0, 0.0, 0.0], 128, 0.01), vec![43, 43, 42, 0, 0]);
+        assert_eq!(
+            allocate(&[1.0 / 3.0, 1.0 / 3.0, 1.0 / 3.0, 0.0, 0.0], 128, 0.01),
+            vec![43, 43, 42, 0, 0]
+        );
         // 0.005 is under the threshold: its share goes to the others.
         let n = allocate(&[0.005, 0.495, 0.0, 0.0, 0.5], 100, 0.01);
         assert_eq!(n, vec![0, 50, 0, 0, 50]);

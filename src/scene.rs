@@ -86,11 +86,17 @@ impl Road {
     pub fn new(markings: Vec<f64>) -> Result<Road> {
         let field = "scene.road.lane_markings";
         if markings.len() < 2 {
-            return Err(Error::field(field, "needs at least 2 entries (left and right road edge)"));
+            return Err(Error::field(
+                field,
+                "needs at least 2 entries (left and right road edge)",
+            ));
         }
         for (i, m) in markings.iter().enumerate() {
             if !m.is_finite() {
-                return Err(Error::field(format!("{field}[{i}]"), "must be a finite number"));
+                return Err(Error::field(
+                    format!("{field}[{i}]"),
+                    "must be a finite number",
+                ));
             }
         }
         for i in 1..markings.len() {
@@ -98,7 +104,9 @@ impl Road {
             if w < 1.0 {
                 return Err(Error::field(
                     format!("{field}[{i}]"),
-                    format!("markings must increase left to right by at least 1 m (lane width {w:.3} m)"),
+                    format!(
+                        "markings must increase left to right by at least 1 m (lane width {w:.3} m)"
+                    ),
                 ));
             }
         }
@@ -136,11 +144,15 @@ impl Road {
     /// [`ROAD_EDGE_TOLERANCE_M`]. Points on a marking belong to the lane on its right.
     pub fn lane_of(&self, x: f64) -> Option<u32> {
         let n = self.markings.len();
-        if x < self.markings[0] - ROAD_EDGE_TOLERANCE_M || x > self.markings[n - 1] + ROAD_EDGE_TOLERANCE_M
+        if x < self.markings[0] - ROAD_EDGE_TOLERANCE_M
+            || x > self.markings[n - 1] + ROAD_EDGE_TOLERANCE_M
         {
             return None;
         }
-        let k = self.markings[1..n - 1].iter().take_while(|&&m| x >= m).count();
+        let k = self.markings[1..n - 1]
+            .iter()
+            .take_while(|&&m| x >= m)
+            .count();
         Some(k as u32 + 1)
     }
 
@@ -184,7 +196,10 @@ pub struct SceneLimits {
 
 impl Default for SceneLimits {
     fn default() -> Self {
-        SceneLimits { max_vehicles: 256, max_lanes: 12 }
+        SceneLimits {
+            max_vehicles: 256,
+            max_lanes: 12,
+        }
     }
 }
 
@@ -210,7 +225,11 @@ impl Scene {
                 ));
             }
         }
-        Ok(Scene { road, vehicles, index })
+        Ok(Scene {
+            road,
+            vehicles,
+            index,
+        })
     }
 
     /// Validates a scene from the wire; the error names the first offending field.
@@ -218,17 +237,28 @@ impl Scene {
         if input.road.lane_markings.len() > limits.max_lanes + 1 {
             return Err(Error::limit(
                 "scene.road.lane_markings",
-                format!("at most {} lanes, got {}", limits.max_lanes, input.road.lane_markings.len() - 1),
+                format!(
+                    "at most {} lanes, got {}",
+                    limits.max_lanes,
+                    input.road.lane_markings.len() - 1
+                ),
             ));
         }
         if input.vehicles.len() > limits.max_vehicles {
             return Err(Error::limit(
                 "scene.vehicles",
-                format!("at most {} vehicles, got {}", limits.max_vehicles, input.vehicles.len()),
+                format!(
+                    "at most {} vehicles, got {}",
+                    limits.max_vehicles,
+                    input.vehicles.len()
+                ),
             ));
         }
         if input.vehicles.is_empty() {
-            return Err(Error::field("scene.vehicles", "must hold at least one vehicle"));
+            return Err(Error::field(
+                "scene.vehicles",
+                "must hold at least one vehicle",
+            ));
         }
         let road = Road::new(input.road.lane_markings)?;
         let mut vehicles = Vec::with_capacity(input.vehicles.len());
@@ -271,7 +301,10 @@ fn validate_vehicle(road: &Road, i: usize, v: VehicleInput) -> Result<Vehicle> {
         return Err(Error::field(f("speed"), "must be between 0 and 90 m/s"));
     }
     if v.lateral_velocity.abs() > 10.0 {
-        return Err(Error::field(f("lateral_velocity"), "must be within +-10 m/s"));
+        return Err(Error::field(
+            f("lateral_velocity"),
+            "must be within +-10 m/s",
+        ));
     }
     if v.acceleration.abs() > 20.0 {
         return Err(Error::field(f("acceleration"), "must be within +-20 m/s^2"));
@@ -296,7 +329,10 @@ fn validate_vehicle(road: &Road, i: usize, v: VehicleInput) -> Result<Vehicle> {
     })?;
     let lane = match v.lane {
         Some(l) if !road.has_lane(l) => {
-            return Err(Error::field(f("lane"), format!("lane {l} does not exist (road has {} lanes)", road.lanes())));
+            return Err(Error::field(
+                f("lane"),
+                format!("lane {l} does not exist (road has {} lanes)", road.lanes()),
+            ));
         }
         Some(l) => l,
         None => lane_of_x,

@@ -78,7 +78,10 @@ impl ServeArgs {
     /// The request limits these arguments set.
     pub fn limits(&self) -> RequestLimits {
         RequestLimits {
-            scene: SceneLimits { max_vehicles: self.max_vehicles, ..SceneLimits::default() },
+            scene: SceneLimits {
+                max_vehicles: self.max_vehicles,
+                ..SceneLimits::default()
+            },
             max_targets: self.max_targets,
             max_samples: self.max_samples,
             max_horizon: self.max_horizon,
@@ -89,7 +92,9 @@ impl ServeArgs {
         if self.workers > 0 {
             self.workers
         } else {
-            std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
+            std::thread::available_parallelism()
+                .map(|n| n.get())
+                .unwrap_or(1)
         }
     }
 }
@@ -121,12 +126,18 @@ fn metrics_handle() -> PrometheusHandle {
     static HANDLE: OnceLock<PrometheusHandle> = OnceLock::new();
     HANDLE
         .get_or_init(|| {
-            let latency = [0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0];
+            let latency = [
+                0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0,
+            ];
             let bytes = [1e3, 1e4, 1e5, 3e5, 1e6, 3e6, 1e7];
             let builder = PrometheusBuilder::new()
                 .set_buckets_for_metric(Matcher::Full(metric::LATENCY.into()), &latency)
-                .and_then(|b| b.set_buckets_for_metric(Matcher::Full(metric::ENCODE.into()), &latency))
-                .and_then(|b| b.set_buckets_for_metric(Matcher::Full(metric::RESPONSE_BYTES.into()), &bytes));
+                .and_then(|b| {
+                    b.set_buckets_for_metric(Matcher::Full(metric::ENCODE.into()), &latency)
+                })
+                .and_then(|b| {
+                    b.set_buckets_for_metric(Matcher::Full(metric::RESPONSE_BYTES.into()), &bytes)
+                });
             let recorder = match builder {
                 Ok(b) => b.build_recorder(),
                 Err(_) => PrometheusBuilder::new().build_recorder(),
@@ -144,10 +155,16 @@ impl IntoResponse for Error {
     fn into_response(self) -> Response {
         let status = match &self {
             Error::MalformedJson { .. } => StatusCode::BAD_REQUEST,
-            Error::InvalidField { .. } | Error::LimitExceeded { .. } => StatusCode::UNPROCESSABLE_ENTITY,
+            Error::InvalidField { .. } | Error::LimitExceeded { .. } => {
+                StatusCode::UNPROCESSABLE_ENTITY
+            }
             Error::PayloadTooLarge { .. } => StatusCode::PAYLOAD_TOO_LARGE,
-            Error::Overloaded(_) | Error::DeadlineExceeded(_) | Error::NotReady => StatusCode::SERVICE_UNAVAILABLE,
-            Error::Model(_) | Error::Inference(_) | Error::Io { .. } => StatusCode::INTERNAL_SERVER_ERROR,
+            Error::Overloaded(_) | Error::DeadlineExceeded(_) | Error::NotReady => {
+                StatusCode::SERVICE_UNAVAILABLE
+            }
+            Error::Model(_) | Error::Inference(_) | Error::Io { .. } => {
+                StatusCode::INTERNAL_SERVER_ERROR
+            }
         };
         if status.is_server_error() && status != StatusCode::SERVICE_UNAVAILABLE {
             tracing::error!(error = %self, "request failed");
@@ -158,7 +175,8 @@ impl IntoResponse for Error {
         }
         let mut resp = (status, Json(body)).into_response();
         if status == StatusCode::SERVICE_UNAVAILABLE {
-            resp.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from_static("1"));
+            resp.headers_mut()
+                .insert(header::RETRY_AFTER, HeaderValue::from_static("1"));
         }
         resp
     }
@@ -172,7 +190,10 @@ fn router(state: Arc<AppState>) -> Router {
         .route("/readyz", get(readyz))
         .route("/metrics", get(metrics_text))
         .route("/model", get(model_info))
-        .route("/openapi.yaml", get(|| async { ([(header::CONTENT_TYPE, "application/yaml")], OPENAPI) }))
+        .route(
+            "/openapi.yaml",
+            get(|| async { ([(header::CONTENT_TYPE, "application/yaml")], OPENAPI) }),
+        )
         .layer(tower_http::trace::TraceLayer::new_for_http())
         .with_state(state)
 }
@@ -182,14 +203,29 @@ pub const OPENAPI: &str = include_str!("../openapi.yaml");
 
 async fn readyz(State(s): State<Arc<AppState>>) -> Response {
     match (s.predictor.get(), s.load_error.get()) {
-        (Some(p), _) => Json(json!({"status": "ready", "model_version": p.models().manifest.model_version})).into_response(),
-        (None, Some(e)) => (StatusCode::SERVICE_UNAVAILABLE, Json(json!({"status": "failed", "error": e}))).into_response(),
-        (None, None) => (StatusCode::SERVICE_UNAVAILABLE, Json(json!({"status": "loading"}))).into_response(),
+        (Some(p), _) => {
+            Json(json!({"status": "ready", "model_version": p.models().manifest.model_version}))
+                .into_response()
+        }
+        (None, Some(e)) => (
+            StatusCode::SERVICE_UNAVAILABLE,
+            Json(json!({"status": "failed", "error": e})),
+        )
+            .into_response(),
+        (None, None) => (
+            StatusCode::SERVICE_UNAVAILABLE,
+            Json(json!({"status": "loading"})),
+        )
+            .into_response(),
     }
 }
 
 async fn metrics_text(State(s): State<Arc<AppState>>) -> Response {
-    ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], s.metrics.render()).into_response()
+    (
+        [(header::CONTENT_TYPE, "text/plain; version=0.0.4")],
+        s.metrics.render(),
+    )
+        .into_response()
 }
 
 async fn model_info(State(s): State<Arc<AppState>>) -> Result<Response, Error> {
@@ -225,7 +261,8 @@ async fn predict(State(s): State<Arc<AppState>>, body: Body) -> Response {
         Ok(r) => r,
         Err(e) => e.into_response(),
     };
-    metrics::counter!(metric::REQUESTS, "status" => resp.status().as_u16().to_string()).increment(1);
+    metrics::counter!(metric::REQUESTS, "status" => resp.status().as_u16().to_string())
+        .increment(1);
     metrics::histogram!(metric::LATENCY).record(started.elapsed().as_secs_f64());
     resp
 }
@@ -233,9 +270,15 @@ async fn predict(State(s): State<Arc<AppState>>, body: Body) -> Response {
 async fn predict_inner(s: &Arc<AppState>, body: Body) -> Result<Response, Error> {
     let predictor = s.predictor.get().cloned().ok_or(Error::NotReady)?;
     // Fast refusal before reading the body: no unbounded queue.
-    let permit = s.permits.clone().try_acquire_owned().map_err(|_| Error::Overloaded(s.args.max_concurrent))?;
+    let permit = s
+        .permits
+        .clone()
+        .try_acquire_owned()
+        .map_err(|_| Error::Overloaded(s.args.max_concurrent))?;
     let limit = s.args.max_body_bytes;
-    let bytes = axum::body::to_bytes(body, limit).await.map_err(|_| Error::PayloadTooLarge { limit })?;
+    let bytes = axum::body::to_bytes(body, limit)
+        .await
+        .map_err(|_| Error::PayloadTooLarge { limit })?;
     let req = PredictRequest::from_json(&bytes)?.validate(&s.limits)?;
     let deadline = Duration::from_millis(s.args.deadline_ms);
     metrics::gauge!(metric::IN_FLIGHT).increment(1.0);
@@ -307,7 +350,9 @@ pub async fn run(
     });
     let addr = listener.local_addr()?;
     tracing::info!(%addr, "listening");
-    axum::serve(listener, router(state)).with_graceful_shutdown(shutdown).await?;
+    axum::serve(listener, router(state))
+        .with_graceful_shutdown(shutdown)
+        .await?;
     tracing::info!("shut down");
     Ok(())
 }

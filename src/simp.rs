@@ -33,11 +33,22 @@ impl Simp {
     /// Loads the SIMP graph described by `spec`.
     pub fn load(dir: &Path, spec: &SimpSpec) -> Result<Simp> {
         if spec.n_areas != N_AREAS {
-            return Err(Error::Model(format!("SIMP has {} areas, this build expects {N_AREAS}", spec.n_areas)));
+            return Err(Error::Model(format!(
+                "SIMP has {} areas, this build expects {N_AREAS}",
+                spec.n_areas
+            )));
         }
         let width = N_AREAS + N_AREAS * spec.n_components * RAW_PER_COMPONENT;
-        let model = OnnxModel::load(&dir.join(&spec.file), &[(&spec.input, N_SIMP_FEATURES)], &spec.output, width)?;
-        Ok(Simp { model, n_components: spec.n_components })
+        let model = OnnxModel::load(
+            &dir.join(&spec.file),
+            &[(&spec.input, N_SIMP_FEATURES)],
+            &spec.output,
+            width,
+        )?;
+        Ok(Simp {
+            model,
+            n_components: spec.n_components,
+        })
     }
 
     /// Mixture components per area.
@@ -53,7 +64,11 @@ impl Simp {
     }
 
     /// Runs SIMP on a batch of targets; `masks[i][a]` says whether area `a` exists for target `i`.
-    pub fn predict(&self, features: &[[f32; N_SIMP_FEATURES]], masks: &[[bool; N_AREAS]]) -> Result<Vec<SimpOutput>> {
+    pub fn predict(
+        &self,
+        features: &[[f32; N_SIMP_FEATURES]],
+        masks: &[[bool; N_AREAS]],
+    ) -> Result<Vec<SimpOutput>> {
         if features.is_empty() {
             return Ok(vec![]);
         }
@@ -66,9 +81,14 @@ impl Simp {
             .map(|(row, mask)| {
                 let logits: [f64; N_AREAS] = std::array::from_fn(|a| row[a] as f64);
                 let gmms = (0..N_AREAS)
-                    .map(|a| Gmm2::from_raw(&row[N_AREAS + a * per_area..N_AREAS + (a + 1) * per_area]))
+                    .map(|a| {
+                        Gmm2::from_raw(&row[N_AREAS + a * per_area..N_AREAS + (a + 1) * per_area])
+                    })
                     .collect();
-                SimpOutput { weights: masked_softmax(&logits, mask), gmms }
+                SimpOutput {
+                    weights: masked_softmax(&logits, mask),
+                    gmms,
+                }
             })
             .collect())
     }
@@ -76,7 +96,12 @@ impl Simp {
 
 /// Softmax over the entries whose mask is true; masked entries get exactly 0.
 pub fn masked_softmax(logits: &[f64; N_AREAS], mask: &[bool; N_AREAS]) -> [f64; N_AREAS] {
-    let m = logits.iter().zip(mask).filter(|(_, k)| **k).map(|(l, _)| *l).fold(f64::NEG_INFINITY, f64::max);
+    let m = logits
+        .iter()
+        .zip(mask)
+        .filter(|(_, k)| **k)
+        .map(|(l, _)| *l)
+        .fold(f64::NEG_INFINITY, f64::max);
     let mut out = [0.0; N_AREAS];
     if m == f64::NEG_INFINITY {
         return out;
@@ -98,7 +123,10 @@ mod tests {
 
     #[test]
     fn masked_softmax_by_hand() {
-        let w = masked_softmax(&[0.0, (3.0f64).ln(), 5.0, 0.0, 9.0], &[true, true, false, false, false]);
+        let w = masked_softmax(
+            &[0.0, (3.0f64).ln(), 5.0, 0.0, 9.0],
+            &[true, true, false, false, false],
+        );
         assert!((w[0] - 0.25).abs() < 1e-12 && (w[1] - 0.75).abs() < 1e-12);
         assert_eq!(&w[2..], &[0.0, 0.0, 0.0]);
         assert_eq!(masked_softmax(&[1.0; 5], &[false; 5]), [0.0; 5]);

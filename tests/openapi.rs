@@ -1,0 +1,133 @@
+//! `openapi.yaml` is complete and true: every path, method and status it lists is exercised on
+//! a running server, and every body that comes back validates against the documented schema.
+
+mod common;
+
+use common::{TestServer, scene};
+use serde_json::{Value, json};
+use std::collections::BTreeSet;
+
+fn spec() -> Value {
+    let text =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/openapi.yaml")).unwrap();
+    serde_yaml::from_str(&text).unwrap()
+}
+
+/// Validates `instance` against `#/components/schemas/<name>` or an inline schema pointer.
+fn check(spec: &Value, pointer: &str, instance: &Value) {
+    let mut root = spec.clone();
+    root["$ref"] = json!(format!("#{pointer}"));
+    let v =
+        jsonschema::draft202012::new(&root).unwrap_or_else(|e| panic!("bad schema {pointer}: {e}"));
+    let errors: Vec<String> = v
+        .iter_errors(instance)
+        .map(|e| format!("{} at {}", e, e.instance_path))
+        .collect();
+    assert!(errors.is_empty(), "{pointer}: {errors:?}\n{instance}");
+}
+
+fn response_schema(spec: &Value, path: &str, method: &str, status: u16) -> String {
+    let esc = path.replace('/', "~1");
+    let base = format!("/paths/{esc}/{method}/responses/{status}");
+    let r = spec
+        .pointer(&base)
+        .unwrap_or_else(|| panic!("{method} {path} {status} is not in openapi.yaml"));
+    match r.get("$ref").and_then(|v| v.as_str()) {
+        Some(target) => format!("{}/content/application~1json/schema", &target[1..]),
+        None => format!("{base}/content/application~1json/schema"),
+    }
+}
+
+#[tokio::test]
+async fn responses_match_the_spec_and_every_documented_status_is_exercised() {
+    let spec = spec();
+    let mut seen: BTreeSet<(String, String, u16)> = BTreeSet::new();
+    let s = TestServer::start_with(|a| a.max_body_bytes = 4096, true).await;
+    let mut record = |path: &str, method: &str, status: u16, body: Option<&Value>| {
+        if let Some(b) = body {
+            check(&spec, &response_schema(&spec, path, method, status), b);
+        }
+        seen.insert((path.to_string(), method.to_string(), status));
+    };
+
+    let requests = [
+        json!({"scene": scene(), "targets": [1], "samples": 32, "seed": 1}),
+        json!({"scene": scene(), "samples": 8, "seed": 2, "horizon": 2.5,
+               "output": {"samples_per_area": 1, "fields": ["y", "speed"], "include_reference": false}}),
+        json!({"scene": {"road": {"lane_markings": [0.0, 3.5, 7.0]}, "vehicles": [{"id": 9, "x": 1.7, "y": 50.0, "speed": 25.0, "lane": 1}]},
+               "samples": 10, "sampler": {"min_weight": 0.2, "limits": {"max_accel": 3.0}}}),
+    ];
+    for req in &requests {
+        check(&spec, "/components/schemas/PredictRequest", req);
+        let (status, body) = s.post(req).await;
+        assert_eq!(status, 200, "{body}");
+        record("/predict", "post", status, Some(&body));
+    }
+    let (status, _, body) = s.post_raw("{").await;
+    record("/predict", "post", status, Some(&body));
+    let (status, _, body) = s
+        .post_raw(serde_json::to_vec(&json!({"scene": scene(), "samples": 0})).unwrap())
+        .await;
+    record("/predict", "post", status, Some(&body));
+    let (status, _, body) = s.post_raw(vec![b' '; 5000]).await;
+    record("/predict", "post", status, Some(&body));
+    for path in ["/healthz", "/readyz", "/model"] {
+        let (status, text) = s.get(path).await;
+        record(
+            path,
+            "get",
+            status,
+            Some(&serde_json::from_str(&text).unwrap()),
+        );
+    }
+    let (status, text) = s.get("/metrics").await;
+    assert!(text.contains("scenecast_requests_total"));
+    record("/metrics", "get", status, None);
+    let (status, text) = s.get("/openapi.yaml").await;
+    assert_eq!(serde_yaml::from_str::<Value>(&text).unwrap(), spec);
+    record("/openapi.yaml", "get", status, None);
+    s.stop().await.unwrap();
+
+    // Not ready: 503 from /readyz, /predict and /model.
+    let down = TestServer::start_with(|a| a.models = "/nonexistent".into(), false).await;
+    tokio::time::sleep(std::time::Duration::from_millis(200)).await;
+    for (path, method) in [("/readyz", "get"), ("/model", "get")] {
+        let (status, text) = down.get(path).await;
+        record(
+            path,
+            method,
+            status,
+            Some(&serde_json::from_str(&text).unwrap()),
+        );
+    }
+    let (status, _, body) = down
+        .post_raw(serde_json::to_vec(&requests[0]).unwrap())
+        .await;
+    record("/predict", "post", status, Some(&body));
+    down.stop().await.unwrap();
+
+    let documented: BTreeSet<(String, String, u16)> = spec["paths"]
+        .as_object()
+        .unwrap()
+        .iter()
+        .flat_map(|(p, ops)| {
+            ops.as_object().unwrap().iter().flat_map(move |(m, op)| {
+                op["responses"]
+                    .as_object()
+                    .unwrap()
+                    .keys()
+                    .map(move |c| (p.clone(), m.clone(), c.parse().unwrap()))
+            })
+        })
+        .collect();
+    let missing: Vec<_> = documented.difference(&seen).collect();
+    let undocumented: Vec<_> = seen.difference(&documented).collect();
+    assert!(
+        missing.is_empty(),
+        "documented but not exercised: {missing:?}"
+    );
+    assert!(
+        undocumented.is_empty(),
+        "returned but not documented: {undocumented:?}"
+    );
+}

@@ -1,0 +1,586 @@
+//! The service as a planner sees it: a real server on a loopback port, real scenes posted.
+
+mod common;
+
+use common::{TestServer, big_scene, scene, strip_timing};
+use serde_json::{Value, json};
+
+fn request(targets: Value, samples: usize, seed: u64) -> Value {
+    json!({"scene": scene(), "targets": targets, "samples": samples, "horizon": 4.0, "seed": seed})
+}
+
+#[tokio::test]
+async fn predict_returns_every_area_with_consistent_samples() {
+    let s = TestServer::start().await;
+    let (status, r) = s.post(&request(json!([1]), 128, 7)).await;
+    assert_eq!(status, 200, "{r}");
+    assert_eq!(r["seed"], 7);
+    assert_eq!(r["dt"], 0.1);
+    let p = &r["predictions"][0];
+    assert_eq!(p["id"], 1);
+    assert_eq!(p["lane"], 2);
+    let areas = p["areas"].as_array().unwrap();
+    assert_eq!(areas.len(), 5);
+    let wsum: f64 = areas.iter().map(|a| a["weight"].as_f64().unwrap()).sum();
+    assert!((wsum - 1.0).abs() < 1e-9, "weights sum {wsum}");
+    let nsum: u64 = areas.iter().map(|a| a["n_samples"].as_u64().unwrap()).sum();
+    assert_eq!(nsum, 128);
+    // The paper's figure: car2 = vehicle 2 for areas 1 and 2, car6 = vehicle 6, car4 = vehicle 5.
+    let refs: Vec<Value> = areas.iter().map(|a| a["reference"]["id"].clone()).collect();
+    assert_eq!(refs, vec![json!(2), json!(2), json!(6), json!(6), json!(5)]);
+    for a in areas {
+        let n = a["n_samples"].as_u64().unwrap() as usize;
+        let samples = a["samples"].as_array().unwrap();
+        assert_eq!(samples.len(), n);
+        for smp in samples {
+            let len = smp["pred"]["x"].as_array().unwrap().len();
+            assert!((1..=40).contains(&len));
+            assert_eq!(smp["pred"]["y"].as_array().unwrap().len(), len);
+            assert_eq!(smp["ref"]["speed"].as_array().unwrap().len(), len);
+            let ttlc = smp["ttlc"].as_f64().unwrap();
+            if smp["reached"].as_bool().unwrap() {
+                // A trajectory that reaches the crossing ends at ceil(T / dt) steps.
+                assert_eq!(len, (ttlc / 0.1 - 1e-6).ceil() as usize, "ttlc {ttlc}");
+            } else {
+                assert_eq!(len, 40);
+            }
+            // Speeds stay non-negative: the feasibility check holds on every step.
+            assert!(
+                smp["pred"]["speed"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .all(|v| v.as_f64().unwrap() >= 0.0)
+            );
+        }
+        let summary = &a["summary"];
+        let first_n = summary["n"][0].as_u64().unwrap() as usize;
+        assert_eq!(first_n, n);
+        let q = a["ttlc"]["quantiles"].as_array().unwrap();
+        assert!(q[0].as_f64() <= q[1].as_f64() && q[1].as_f64() <= q[2].as_f64());
+    }
+    s.stop().await.unwrap();
+}
+
+#[tokio::test]
+async fn same_seed_same_answer_whatever_the_worker_count() {
+    let one = TestServer::start_with(|a| a.workers = 1, true).await;
+    let four = TestServer::start_with(|a| a.workers = 4, true).await;
+    let body = json!({"scene": scene(), "samples": 64, "seed": 1234});
+    let (s1, r1) = one.post(&body).await;
+    let (s2, r2) = four.post(&body).await;
+    let (s3, r3) = four.post(&body).await;
+    assert_eq!((s1, s2, s3), (200, 200, 200));
+    let (r1, r2, r3) = (strip_timing(r1), strip_timing(r2), strip_timing(r3));
+    assert_eq!(r1, r2, "1 worker vs 4 workers");
+    assert_eq!(r2, r3, "repeat");
+    assert_eq!(
+        r1["predictions"].as_array().unwrap().len(),
+        8,
+        "default targets: every vehicle"
+    );
+    // A different seed gives different samples.
+    let (_, r4) = one
+        .post(&json!({"scene": scene(), "samples": 64, "seed": 1235}))
+        .await;
+    assert_ne!(r1["predictions"], strip_timing(r4)["predictions"]);
+    one.stop().await.unwrap();
+    four.stop().await.unwrap();
+}
+
+#[tokio::test]
+async fn output_options_shape_the_response() {
+    let s = TestServer::start().await;
+    let body = json!({"scene": scene(), "targets": [1], "samples": 32, "seed": 3,
+        "output": {"samples_per_area": 2, "fields": ["x"], "include_reference": false, "summaries": false}});
+    let (status, r) = s.post(&body).await;
+    assert_eq!(status, 200, "{r}");
+    for a in r["predictions"][0]["areas"].as_array().unwrap() {
+        if a["exists"] == true && a["n_samples"].as_u64().unwrap() > 0 {
+            let smp = a["samples"].as_array().unwrap();
+            assert!(smp.len() <= 2);
+            assert!(smp[0]["pred"].get("y").is_none() && smp[0]["pred"].get("x").is_some());
+            assert!(smp[0].get("ref").is_none());
+            assert!(a.get("summary").is_none());
+        }
+    }
+    let (_, r0) = s.post(&json!({"scene": scene(), "targets": [1], "samples": 32, "seed": 3, "output": {"samples_per_area": 0}})).await;
+    assert!(
+        r0["predictions"][0]["areas"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|a| a.get("samples").is_none())
+    );
+    s.stop().await.unwrap();
+}
+
+#[tokio::test]
+async fn masked_areas_and_virtual_references() {
+    let s = TestServer::start().await;
+    // One vehicle alone on the left lane of a two-lane road.
+    let body = json!({"scene": {"road": {"lane_markings": [0.0, 3.5, 7.0]},
+        "vehicles": [{"id": 9, "x": 1.7, "y": 50.0, "speed": 25.0}]}, "samples": 50, "seed": 1});
+    let (status, r) = s.post(&body).await;
+    assert_eq!(status, 200, "{r}");
+    let areas = r["predictions"][0]["areas"].as_array().unwrap();
+    for a in &areas[0..3] {
+        assert_eq!(a["exists"], false);
+        assert_eq!(a["weight"], 0.0);
+        assert_eq!(a["n_samples"], 0);
+        assert!(a["reason"].is_string());
+    }
+    assert_eq!(areas[3]["reference"]["virtual"], true);
+    assert_eq!(areas[3]["reference"]["id"], Value::Null);
+    assert_eq!(areas[4]["reference"]["virtual"], true);
+    let n: u64 = areas.iter().map(|a| a["n_samples"].as_u64().unwrap()).sum();
+    assert_eq!(n, 50);
+    s.stop().await.unwrap();
+}
+
+async fn expect_error(
+    s: &TestServer,
+    body: impl Into<reqwest::Body>,
+    status: u16,
+    kind: &str,
+    field: Option<&str>,
+) {
+    let (got, headers, v) = s.post_raw(body).await;
+    assert_eq!(got, status, "{v}");
+    assert_eq!(v["error"]["kind"], kind, "{v}");
+    assert!(
+        v["error"]["message"]
+            .as_str()
+            .is_some_and(|m| !m.is_empty())
+    );
+    match field {
+        Some(f) => assert_eq!(v["error"]["field"], f, "{v}"),
+        None => assert!(v["error"].get("field").is_none(), "{v}"),
+    }
+    if status == 503 {
+        assert!(headers.get("retry-after").is_some());
+    }
+}
+
+fn with(mutate: impl FnOnce(&mut Value)) -> Vec<u8> {
+    let mut b = request(json!([1]), 16, 1);
+    mutate(&mut b);
+    serde_json::to_vec(&b).unwrap()
+}
+
+#[tokio::test]
+async fn bad_input_gets_a_4xx_naming_the_field() {
+    let s = TestServer::start_with(|a| a.max_body_bytes = 64 * 1024, true).await;
+    expect_error(&s, "{\"scene\": ", 400, "malformed_json", None).await;
+    expect_error(&s, "not json", 400, "malformed_json", None).await;
+    expect_error(
+        &s,
+        "{\"scene\": {\"road\": {\"lane_markings\": [0, NaN]}, \"vehicles\": []}}",
+        400,
+        "malformed_json",
+        None,
+    )
+    .await;
+    expect_error(
+        &s,
+        "{\"scene\": {\"road\": {\"lane_markings\": [0, 1e999]}, \"vehicles\": []}}",
+        400,
+        "malformed_json",
+        None,
+    )
+    .await;
+    expect_error(
+        &s,
+        with(|b| b["scene"]["vehicles"][0]["speed"] = json!("fast")),
+        422,
+        "invalid_field",
+        Some("scene.vehicles[0].speed"),
+    )
+    .await;
+    expect_error(
+        &s,
+        with(|b| b["samples"] = json!(-3)),
+        422,
+        "invalid_field",
+        Some("samples"),
+    )
+    .await;
+    expect_error(
+        &s,
+        with(|b| b["colour"] = json!("red")),
+        422,
+        "invalid_field",
+        Some("colour"),
+    )
+    .await;
+    expect_error(
+        &s,
+        with(|b| {
+            b.as_object_mut()
+                .unwrap()
+                .remove("scene")
+                .map(|_| ())
+                .unwrap()
+        }),
+        422,
+        "invalid_field",
+        Some("body"),
+    )
+    .await;
+    expect_error(
+        &s,
+        with(|b| b["targets"] = json!([42])),
+        422,
+        "invalid_field",
+        Some("targets[0]"),
+    )
+    .await;
+    expect_error(
+        &s,
+        with(|b| b["targets"] = json!([1, 1])),
+        422,
+        "invalid_field",
+        Some("targets[1]"),
+    )
+    .await;
+    expect_error(
+        &s,
+        with(|b| b["targets"] = json!([])),
+        422,
+        "invalid_field",
+        Some("targets"),
+    )
+    .await;
+    expect_error(
+        &s,
+        with(|b| b["scene"]["vehicles"][3]["id"] = json!(2)),
+        422,
+        "invalid_field",
+        Some("scene.vehicles[3].id"),
+    )
+    .await;
+    expect_error(
+        &s,
+        with(|b| b["scene"]["vehicles"][2]["x"] = json!(30.0)),
+        422,
+        "invalid_field",
+        Some("scene.vehicles[2].x"),
+    )
+    .await;
+    expect_error(
+        &s,
+        with(|b| b["scene"]["vehicles"][2]["speed"] = json!(-1.0)),
+        422,
+        "invalid_field",
+        Some("scene.vehicles[2].speed"),
+    )
+    .await;
+    expect_error(
+        &s,
+        with(|b| b["scene"]["vehicles"][2]["lane"] = json!(9)),
+        422,
+        "invalid_field",
+        Some("scene.vehicles[2].lane"),
+    )
+    .await;
+    expect_error(
+        &s,
+        with(|b| b["scene"]["vehicles"] = json!([])),
+        422,
+        "invalid_field",
+        Some("scene.vehicles"),
+    )
+    .await;
+    expect_error(
+        &s,
+        with(|b| b["scene"]["road"]["lane_markings"] = json!([0.0, 3.6, 3.0])),
+        422,
+        "invalid_field",
+        Some("scene.road.lane_markings[2]"),
+    )
+    .await;
+    expect_error(
+        &s,
+        with(|b| b["samples"] = json!(5000)),
+        422,
+        "limit_exceeded",
+        Some("samples"),
+    )
+    .await;
+    expect_error(
+        &s,
+        with(|b| b["samples"] = json!(0)),
+        422,
+        "limit_exceeded",
+        Some("samples"),
+    )
+    .await;
+    expect_error(
+        &s,
+        with(|b| b["horizon"] = json!(60.0)),
+        422,
+        "limit_exceeded",
+        Some("horizon"),
+    )
+    .await;
+    expect_error(
+        &s,
+        with(|b| b["horizon"] = json!(0.0)),
+        422,
+        "limit_exceeded",
+        Some("horizon"),
+    )
+    .await;
+    expect_error(
+        &s,
+        with(|b| b["sampler"] = json!({"min_weight": 2.0})),
+        422,
+        "invalid_field",
+        Some("sampler.min_weight"),
+    )
+    .await;
+    expect_error(
+        &s,
+        with(|b| b["sampler"] = json!({"limits": {"max_decel": -1.0}})),
+        422,
+        "invalid_field",
+        Some("sampler.limits.max_decel"),
+    )
+    .await;
+    expect_error(
+        &s,
+        with(|b| b["output"] = json!({"fields": ["colour"]})),
+        422,
+        "invalid_field",
+        Some("output.fields[0]"),
+    )
+    .await;
+    let many = serde_json::to_vec(&json!({"scene": big_scene(300), "samples": 1})).unwrap();
+    expect_error(&s, many, 422, "limit_exceeded", Some("scene.vehicles")).await;
+    let targets: Vec<u64> = (100..140).collect();
+    let too_many_targets =
+        serde_json::to_vec(&json!({"scene": big_scene(40), "targets": targets, "samples": 1}))
+            .unwrap();
+    expect_error(&s, too_many_targets, 422, "limit_exceeded", Some("targets")).await;
+    let huge = format!(
+        "{{\"scene\": {{\"road\": {{\"lane_markings\": [{}]}}}}}}",
+        vec!["0.0"; 40_000].join(",")
+    );
+    expect_error(&s, huge, 413, "payload_too_large", None).await;
+    // The server is still healthy after all of that.
+    let (status, _) = s.post(&request(json!([1]), 8, 1)).await;
+    assert_eq!(status, 200);
+    s.stop().await.unwrap();
+}
+
+#[tokio::test]
+async fn not_ready_until_models_load_and_failed_load_is_reported() {
+    let s = TestServer::start_with(|a| a.models = "/nonexistent/models".into(), false).await;
+    let mut last = String::new();
+    for _ in 0..100 {
+        let (status, body) = s.get("/readyz").await;
+        assert_eq!(status, 503);
+        last = body;
+        if last.contains("failed") {
+            break;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+    }
+    assert!(
+        last.contains("failed") && last.contains("manifest.json"),
+        "{last}"
+    );
+    assert_eq!(s.get("/healthz").await.0, 200);
+    expect_error(
+        &s,
+        serde_json::to_vec(&request(json!([1]), 8, 1)).unwrap(),
+        503,
+        "not_ready",
+        None,
+    )
+    .await;
+    assert_eq!(s.get("/model").await.0, 503);
+    s.stop().await.unwrap();
+}
+
+#[tokio::test]
+async fn overload_gets_a_fast_503_and_deadline_is_enforced() {
+    // One permit; a long request holds it while a second is refused at once.
+    let s = TestServer::start_with(
+        |a| {
+            a.max_concurrent = 1;
+            a.workers = 1;
+            a.deadline_ms = 60_000;
+        },
+        true,
+    )
+    .await;
+    let targets: Vec<u64> = (100..132).collect();
+    let slow = json!({"scene": big_scene(32), "targets": targets, "samples": 1024, "seed": 5, "output": {"samples_per_area": 0}});
+    let c = s.client.clone();
+    let url = format!("{}/predict", s.base);
+    let slow_body = serde_json::to_vec(&slow).unwrap();
+    let first = tokio::spawn(async move {
+        c.post(url)
+            .body(slow_body)
+            .send()
+            .await
+            .map(|r| r.status().as_u16())
+    });
+    tokio::time::sleep(std::time::Duration::from_millis(300)).await;
+    let t0 = std::time::Instant::now();
+    expect_error(
+        &s,
+        serde_json::to_vec(&request(json!([1]), 8, 1)).unwrap(),
+        503,
+        "overloaded",
+        None,
+    )
+    .await;
+    assert!(
+        t0.elapsed() < std::time::Duration::from_secs(2),
+        "refusal was not fast"
+    );
+    assert_eq!(first.await.unwrap().unwrap(), 200);
+    s.stop().await.unwrap();
+
+    let d = TestServer::start_with(
+        |a| {
+            a.deadline_ms = 1;
+            a.workers = 1;
+        },
+        true,
+    )
+    .await;
+    expect_error(
+        &d,
+        serde_json::to_vec(&slow).unwrap(),
+        503,
+        "deadline_exceeded",
+        None,
+    )
+    .await;
+    d.stop().await.unwrap();
+}
+
+#[tokio::test]
+async fn graceful_shutdown_finishes_in_flight_requests() {
+    let s = TestServer::start_with(
+        |a| {
+            a.workers = 1;
+            a.deadline_ms = 60_000;
+        },
+        true,
+    )
+    .await;
+    let targets: Vec<u64> = (100..116).collect();
+    let slow = serde_json::to_vec(&json!({"scene": big_scene(16), "targets": targets, "samples": 512, "seed": 5, "output": {"samples_per_area": 0}})).unwrap();
+    let c = s.client.clone();
+    let url = format!("{}/predict", s.base);
+    let inflight = tokio::spawn(async move {
+        c.post(url)
+            .body(slow)
+            .send()
+            .await
+            .map(|r| r.status().as_u16())
+    });
+    tokio::time::sleep(std::time::Duration::from_millis(200)).await;
+    let base = s.base.clone();
+    s.stop().await.unwrap();
+    assert_eq!(
+        inflight.await.unwrap().unwrap(),
+        200,
+        "in-flight request was cut off"
+    );
+    assert!(
+        reqwest::get(format!("{base}/healthz")).await.is_err(),
+        "still listening after shutdown"
+    );
+}
+
+#[tokio::test]
+async fn metrics_and_model_metadata() {
+    let s = TestServer::start().await;
+    let (status, _) = s.post(&request(json!([1]), 32, 1)).await;
+    assert_eq!(status, 200);
+    let (_, _, _) = s.post_raw("garbage").await;
+    let (status, text) = s.get("/metrics").await;
+    assert_eq!(status, 200);
+    for name in [
+        "scenecast_requests_total{status=\"200\"}",
+        "scenecast_requests_total{status=\"400\"}",
+        "scenecast_request_duration_seconds_bucket",
+        "scenecast_requests_in_flight",
+        "scenecast_samples_total{model=\"yield\"}",
+        "scenecast_redraws_total{model=\"pass\",kind=\"step\"}",
+        "scenecast_decoder_calls_total",
+        "scenecast_response_bytes_bucket",
+        "scenecast_model_info{version=\"synthetic-untrained-seed1\"}",
+    ] {
+        assert!(text.contains(name), "missing {name} in\n{text}");
+    }
+    let (status, body) = s.get("/model").await;
+    assert_eq!(status, 200);
+    let m: Value = serde_json::from_str(&body).unwrap();
+    assert_eq!(m["trained"], false);
+    assert_eq!(m["schema_version"], scenecast::features::SCHEMA_VERSION);
+    assert_eq!(
+        m["decoders"],
+        json!(["yield", "pass", "keep", "pass_notime"])
+    );
+    s.stop().await.unwrap();
+}
+
+fn keep_area(r: &Value) -> &Value {
+    &r["predictions"][0]["areas"][4]
+}
+
+#[tokio::test]
+async fn redraws_are_bounded_and_counted() {
+    let s = TestServer::start().await;
+    // Every action infeasible (lateral speed limit ~0): each active row is redrawn exactly
+    // max_step_redraws times per step, then clamped; nothing loops.
+    let body = json!({"scene": scene(), "targets": [1], "samples": 40, "seed": 11, "horizon": 4.0,
+        "sampler": {"max_step_redraws": 3, "max_sample_redraws": 0, "final_density_epsilon": 0.0,
+                    "limits": {"max_lateral_speed": 1e-9}}});
+    let (status, r) = s.post(&body).await;
+    assert_eq!(status, 200, "{r}");
+    let keep = keep_area(&r);
+    let n = keep["n_samples"].as_u64().unwrap();
+    assert!(n > 0);
+    let rd = &keep["redraws"];
+    assert_eq!(rd["step_clamped"].as_u64().unwrap(), n * 40);
+    assert_eq!(rd["step"].as_u64().unwrap(), n * 40 * 3);
+    assert_eq!(rd["decoder_calls"].as_u64().unwrap(), 40 * (1 + 3));
+    // Clamped lateral moves are zero: P keeps its lane exactly.
+    for smp in keep["samples"].as_array().unwrap() {
+        assert!(
+            smp["pred"]["x"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .all(|x| (x.as_f64().unwrap() - 5.4).abs() < 1e-5)
+        );
+    }
+
+    // Every final state refused (epsilon huge): each keep sample is redrawn whole exactly
+    // max_sample_redraws times and then kept, counted as exhausted.
+    let body = json!({"scene": scene(), "targets": [1], "samples": 40, "seed": 11,
+        "sampler": {"max_sample_redraws": 2, "final_density_epsilon": 1e9}});
+    let (status, r) = s.post(&body).await;
+    assert_eq!(status, 200, "{r}");
+    let keep = keep_area(&r);
+    let n = keep["n_samples"].as_u64().unwrap();
+    assert_eq!(keep["redraws"]["final_state"].as_u64().unwrap(), n * 2);
+    assert_eq!(keep["redraws"]["exhausted"].as_u64().unwrap(), n);
+    assert_eq!(keep["samples"].as_array().unwrap().len() as u64, n);
+    let total = &r["redraws"];
+    assert!(total["final_state"].as_u64().unwrap() <= 40 * 2);
+
+    // With the check off nothing is redrawn for the final state.
+    let body = json!({"scene": scene(), "targets": [1], "samples": 40, "seed": 11, "sampler": {"final_density_epsilon": 0.0}});
+    let (_, r) = s.post(&body).await;
+    assert_eq!(r["redraws"]["final_state"], 0);
+    assert_eq!(r["redraws"]["exhausted"], 0);
+    s.stop().await.unwrap();
+}
