@@ -15,6 +15,10 @@ use rayon::prelude::*;
 use std::sync::Arc;
 use std::time::Instant;
 
+/// Most samples whose rows share one decoder call; past ~128 rows the cost per row is flat,
+/// and smaller groups spread a request over the workers.
+const GROUP_ROWS: usize = 256;
+
 /// Loaded models plus the worker pool that samples with them.
 pub struct Predictor {
     models: Arc<ModelSet>,
@@ -82,8 +86,10 @@ impl Predictor {
             })
             .collect();
 
-        // One task per (target, area) with samples; run on the pool, results in task order.
-        let tasks: Vec<(usize, usize)> = plans
+        // One task per (target, area) with samples. Tasks of the same motion model are packed
+        // into groups of at most GROUP_ROWS samples that share every decoder call; the packing
+        // depends only on the request, never on the worker count, so neither do the results.
+        let mut tasks: Vec<(usize, usize)> = plans
             .iter()
             .enumerate()
             .flat_map(|(t, plan)| {
@@ -92,22 +98,45 @@ impl Predictor {
                     .map(move |a| (t, a))
             })
             .collect();
-        let results: Vec<Result<AreaSamples>> = self.pool.install(|| {
-            tasks
+        tasks.sort_by_key(|&(t, a)| (plans[t].areas[a].area.model(), t, a));
+        let mut groups: Vec<Vec<(usize, usize)>> = Vec::new();
+        let mut rows = 0;
+        for &(t, a) in &tasks {
+            let model = plans[t].areas[a].area.model();
+            let fits = groups.last().is_some_and(|g| {
+                let (t0, a0) = g[0];
+                plans[t0].areas[a0].area.model() == model && rows + plans[t].n[a] <= GROUP_ROWS
+            });
+            if !fits {
+                groups.push(Vec::new());
+                rows = 0;
+            }
+            rows += plans[t].n[a];
+            if let Some(g) = groups.last_mut() {
+                g.push((t, a));
+            }
+        }
+        let results: Vec<Result<Vec<AreaSamples>>> = self.pool.install(|| {
+            groups
                 .par_iter()
-                .map(|&(t, a)| {
-                    let plan = &plans[t];
-                    let area = &plan.areas[a];
-                    let decoder = self.models.decoder(area.area.model())?;
-                    let task = AreaTask {
-                        area,
-                        gmm: &plan.simp.gmms[a],
-                        pred: plan.pred,
-                        n: plan.n[a],
-                        horizon_steps: req.horizon_steps,
-                        seed: sampler::task_seed(req.seed, t, a),
-                    };
-                    sampler::sample_area(&task, decoder, &req.sampler)
+                .map(|group| {
+                    let (t0, a0) = group[0];
+                    let decoder = self.models.decoder(plans[t0].areas[a0].area.model())?;
+                    let group_tasks: Vec<AreaTask> = group
+                        .iter()
+                        .map(|&(t, a)| {
+                            let plan = &plans[t];
+                            AreaTask {
+                                area: &plan.areas[a],
+                                gmm: &plan.simp.gmms[a],
+                                pred: plan.pred,
+                                n: plan.n[a],
+                                horizon_steps: req.horizon_steps,
+                                seed: sampler::task_seed(req.seed, t, a),
+                            }
+                        })
+                        .collect();
+                    sampler::sample_group(&group_tasks, decoder, &req.sampler)
                 })
                 .collect()
         });
@@ -115,8 +144,10 @@ impl Predictor {
             .iter()
             .map(|_| (0..N_AREAS).map(|_| None).collect())
             .collect();
-        for (&(t, a), r) in tasks.iter().zip(results) {
-            sampled[t][a] = Some(r?);
+        for (group, r) in groups.iter().zip(results) {
+            for (&(t, a), s) in group.iter().zip(r?) {
+                sampled[t][a] = Some(s);
+            }
         }
 
         let mut total = Redraws::default();

@@ -13,7 +13,7 @@ use crate::areas::{Agent, InsertionArea, MotionModel};
 use crate::cvae::Decoder;
 use crate::error::Result;
 use crate::features::{self, JointState, N_ACTION, N_LATENT, Observed};
-use crate::gmm::Gmm2;
+use crate::gmm::{Gmm1, Gmm2};
 use crate::kinematics::{self, Footprints, Limits};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -77,7 +77,7 @@ pub struct Redraws {
     pub final_state: u64,
     /// Samples kept although their last permitted attempt still failed a check.
     pub exhausted: u64,
-    /// Decoder calls made.
+    /// Decoder calls that carried rows of this area (areas of one motion model share calls).
     pub decoder_calls: u64,
 }
 
@@ -196,159 +196,215 @@ fn draw_z(rng: &mut ChaCha8Rng, out: &mut [f32]) {
     }
 }
 
+/// The running state of one task inside a group.
+struct TaskRun<'t, 'a> {
+    task: &'t AreaTask<'a>,
+    reference: Agent,
+    footprints: Footprints,
+    ttlc: Gmm1,
+    rng: ChaCha8Rng,
+    redraws: Redraws,
+    done: Vec<Option<Rollout>>,
+    pending: Vec<usize>,
+    roll: Vec<Rollout>,
+}
+
+/// Charges one decoder call to every task that has a row in it (rows are task-major).
+fn charge_call(runs: &mut [TaskRun], rows: impl Iterator<Item = usize>) {
+    let mut last = usize::MAX;
+    for t in rows {
+        if t != last {
+            runs[t].redraws.decoder_calls += 1;
+            last = t;
+        }
+    }
+}
+
+impl TaskRun<'_, '_> {
+    /// Draws T for one sample: the TTLC marginal, redrawn outside [dt, max_ttlc], then clamped.
+    /// Keep has no lane change and rolls out the whole horizon.
+    fn draw_ttlc(&mut self, model: MotionModel, horizon: f64, opts: &SamplerOptions) -> f64 {
+        if model == MotionModel::Keep {
+            return horizon;
+        }
+        for _ in 0..=opts.max_ttlc_redraws {
+            let t = self.ttlc.sample(&mut self.rng);
+            if (DT..=opts.max_ttlc).contains(&t) {
+                return t;
+            }
+            self.redraws.ttlc += 1;
+        }
+        self.redraws.ttlc_clamped += 1;
+        self.ttlc.mean().clamp(DT, opts.max_ttlc)
+    }
+}
+
 /// Runs Algorithm 1 for one area.
 pub fn sample_area(
     task: &AreaTask<'_>,
     decoder: &Decoder,
     opts: &SamplerOptions,
 ) -> Result<AreaSamples> {
-    let mut rng = ChaCha8Rng::seed_from_u64(task.seed);
-    let mut redraws = Redraws::default();
-    let Some(reference) = task.area.reference else {
-        return Ok(AreaSamples {
-            samples: vec![],
-            redraws,
-        });
-    };
+    let mut out = sample_group(std::slice::from_ref(task), decoder, opts)?;
+    Ok(out.remove(0))
+}
+
+/// Runs Algorithm 1 for several areas that share a motion model, in lockstep: at every step
+/// the rows of all their samples go through the decoder in one call. Each task keeps its own
+/// random stream and draws in the same order as it would alone, so the result of a task does
+/// not depend on which tasks share its group.
+pub fn sample_group(
+    tasks: &[AreaTask<'_>],
+    decoder: &Decoder,
+    opts: &SamplerOptions,
+) -> Result<Vec<AreaSamples>> {
     let model = decoder.kind();
-    let footprints = Footprints {
-        pred: (task.pred.length, task.pred.width),
-        reference: (reference.length, reference.width),
-    };
-    let observed0: [Option<Agent>; 2] = task.area.observed;
-    let ttlc_marginal = task.gmm.marginal_t();
-    let horizon = task.horizon_steps as f64 * DT;
-    let mut session = decoder.session()?;
-
-    let draw_ttlc = |rng: &mut ChaCha8Rng, redraws: &mut Redraws| -> f64 {
-        if model == MotionModel::Keep {
-            return horizon;
-        }
-        for _ in 0..=opts.max_ttlc_redraws {
-            let t = ttlc_marginal.sample(rng);
-            if t >= DT && t <= opts.max_ttlc {
-                return t;
-            }
-            redraws.ttlc += 1;
-        }
-        redraws.ttlc_clamped += 1;
-        ttlc_marginal.mean().clamp(DT, opts.max_ttlc)
-    };
-
-    // `pending` holds indices into `done` that still need a (re)draw.
-    let mut done: Vec<Option<Rollout>> = (0..task.n).map(|_| None).collect();
-    let mut pending: Vec<usize> = (0..task.n).collect();
     let cl = decoder.cond_len();
+    let mut session = decoder.session()?;
+    let mut runs: Vec<TaskRun> = tasks
+        .iter()
+        .filter_map(|task| {
+            let reference = task.area.reference?;
+            Some(TaskRun {
+                task,
+                reference,
+                footprints: Footprints {
+                    pred: (task.pred.length, task.pred.width),
+                    reference: (reference.length, reference.width),
+                },
+                ttlc: task.gmm.marginal_t(),
+                rng: ChaCha8Rng::seed_from_u64(task.seed),
+                redraws: Redraws::default(),
+                done: (0..task.n).map(|_| None).collect(),
+                pending: (0..task.n).collect(),
+                roll: Vec::new(),
+            })
+        })
+        .collect();
+
     for round in 0..=opts.max_sample_redraws {
-        if pending.is_empty() {
+        if runs.iter().all(|r| r.pending.is_empty()) {
             break;
         }
-        let mut roll: Vec<Rollout> = pending
-            .iter()
-            .map(|_| {
-                let ttlc = draw_ttlc(&mut rng, &mut redraws);
-                let steps = ((ttlc / DT).ceil() as usize).clamp(1, task.horizon_steps);
-                Rollout {
+        for run in runs.iter_mut() {
+            let horizon = run.task.horizon_steps as f64 * DT;
+            let mut roll = Vec::with_capacity(run.pending.len());
+            for _ in 0..run.pending.len() {
+                let ttlc = run.draw_ttlc(model, horizon, opts);
+                let steps = ((ttlc / DT).ceil() as usize).clamp(1, run.task.horizon_steps);
+                roll.push(Rollout {
                     ttlc,
                     steps,
                     reached: ttlc <= horizon + 1e-9,
-                    state: JointState::new(&task.pred, &reference),
+                    state: JointState::new(&run.task.pred, &run.reference),
                     overlapped: false,
                     pred: Vec::with_capacity(steps),
                     reference: Vec::with_capacity(steps),
-                }
-            })
-            .collect();
-        let max_steps = roll.iter().map(|r| r.steps).max().unwrap_or(0);
-        let mut cond = Vec::with_capacity(roll.len() * cl);
-        let mut z = Vec::with_capacity(roll.len() * N_LATENT);
+                });
+            }
+            run.roll = roll;
+        }
+        let max_steps = runs
+            .iter()
+            .flat_map(|r| r.roll.iter().map(|x| x.steps))
+            .max()
+            .unwrap_or(0);
+        // Rows of the combined batch: (task, rollout), task-major.
+        let mut rows: Vec<(usize, usize)> = Vec::new();
+        let mut cond: Vec<f32> = Vec::new();
+        let mut z: Vec<f32> = Vec::new();
         for j in 0..max_steps {
             let t_now = j as f64 * DT;
-            let observed: [Option<Observed>; 2] = observed0.map(|o| {
-                o.map(|o| Observed {
-                    y: o.y + o.speed * t_now,
-                    speed: o.speed,
-                })
-            });
-            let active: Vec<usize> = (0..roll.len()).filter(|&i| roll[i].steps > j).collect();
-            cond.clear();
-            cond.resize(active.len() * cl, 0.0);
-            for (k, &i) in active.iter().enumerate() {
-                let t_rem = roll[i].ttlc - t_now;
-                features::cvae_condition(
-                    model,
-                    &roll[i].state,
-                    &observed,
-                    t_rem,
-                    &mut cond[k * cl..(k + 1) * cl],
+            rows.clear();
+            for (t, run) in runs.iter().enumerate() {
+                rows.extend(
+                    (0..run.roll.len())
+                        .filter(|&i| run.roll[i].steps > j)
+                        .map(|i| (t, i)),
                 );
             }
+            cond.clear();
+            cond.resize(rows.len() * cl, 0.0);
             z.clear();
-            z.resize(active.len() * N_LATENT, 0.0);
-            draw_z(&mut rng, &mut z);
-            let mut actions = session.decode(active.len(), &cond, &z)?;
-            // Rows (positions in `active`) whose action is not yet feasible.
-            let mut bad: Vec<usize> = Vec::new();
-            let mut next: Vec<Option<JointState>> = vec![None; active.len()];
-            let check = |k: usize,
-                         actions: &[f32],
-                         next: &mut Vec<Option<JointState>>,
-                         i: usize,
-                         roll: &Vec<Rollout>| {
-                let a: [f32; N_ACTION] = std::array::from_fn(|c| actions[k * N_ACTION + c]);
-                match opts.limits.check(&roll[i].state, &a, DT, &footprints) {
-                    Ok(s) => {
-                        next[k] = Some(s);
-                        true
-                    }
-                    Err(_) => false,
-                }
-            };
-            for (k, &i) in active.iter().enumerate() {
-                if !check(k, &actions, &mut next, i, &roll) {
-                    bad.push(k);
-                }
+            z.resize(rows.len() * N_LATENT, 0.0);
+            for (k, &(t, i)) in rows.iter().enumerate() {
+                let run = &mut runs[t];
+                let observed: [Option<Observed>; 2] = run.task.area.observed.map(|o| {
+                    o.map(|o| Observed {
+                        y: o.y + o.speed * t_now,
+                        speed: o.speed,
+                    })
+                });
+                let r = &run.roll[i];
+                features::cvae_condition(
+                    model,
+                    &r.state,
+                    &observed,
+                    r.ttlc - t_now,
+                    &mut cond[k * cl..(k + 1) * cl],
+                );
+                draw_z(&mut run.rng, &mut z[k * N_LATENT..(k + 1) * N_LATENT]);
             }
+            let mut actions = session.decode(rows.len(), &cond, &z)?;
+            charge_call(&mut runs, rows.iter().map(|r| r.0));
+            let mut next: Vec<Option<JointState>> = vec![None; rows.len()];
+            let check =
+                |k: usize, actions: &[f32], next: &mut [Option<JointState>], runs: &[TaskRun]| {
+                    let (t, i) = rows[k];
+                    let a: [f32; N_ACTION] = std::array::from_fn(|c| actions[k * N_ACTION + c]);
+                    match opts
+                        .limits
+                        .check(&runs[t].roll[i].state, &a, DT, &runs[t].footprints)
+                    {
+                        Ok(s) => {
+                            next[k] = Some(s);
+                            true
+                        }
+                        Err(_) => false,
+                    }
+                };
+            let mut bad: Vec<usize> = (0..rows.len())
+                .filter(|&k| !check(k, &actions, &mut next, &runs))
+                .collect();
             let mut attempt = 0;
             while !bad.is_empty() && attempt < opts.max_step_redraws {
                 attempt += 1;
-                redraws.step += bad.len() as u64;
                 let mut c2 = Vec::with_capacity(bad.len() * cl);
-                for &k in &bad {
-                    c2.extend_from_slice(&cond[k * cl..(k + 1) * cl]);
-                }
                 let mut z2 = vec![0f32; bad.len() * N_LATENT];
-                draw_z(&mut rng, &mut z2);
+                for (r, &k) in bad.iter().enumerate() {
+                    let run = &mut runs[rows[k].0];
+                    run.redraws.step += 1;
+                    c2.extend_from_slice(&cond[k * cl..(k + 1) * cl]);
+                    draw_z(&mut run.rng, &mut z2[r * N_LATENT..(r + 1) * N_LATENT]);
+                }
                 let a2 = session.decode(bad.len(), &c2, &z2)?;
+                charge_call(&mut runs, bad.iter().map(|&k| rows[k].0));
                 for (r, &k) in bad.iter().enumerate() {
                     actions[k * N_ACTION..(k + 1) * N_ACTION]
                         .copy_from_slice(&a2[r * N_ACTION..(r + 1) * N_ACTION]);
                 }
-                bad.retain(|&k| !check(k, &actions, &mut next, active[k], &roll));
+                bad.retain(|&k| !check(k, &actions, &mut next, &runs));
             }
             for &k in &bad {
                 // Redraws ran out: clamp into the limits; an overlap that remains marks the whole
                 // trajectory for the outer redraw.
-                redraws.step_clamped += 1;
-                let i = active[k];
+                let (t, i) = rows[k];
+                let run = &mut runs[t];
+                run.redraws.step_clamped += 1;
                 let a: [f32; N_ACTION] = std::array::from_fn(|c| actions[k * N_ACTION + c]);
-                let a = opts.limits.clamp(&roll[i].state, &a, DT);
-                let s = kinematics::step(&roll[i].state, &a, DT);
-                if kinematics::overlap(
-                    s.x_pred,
-                    s.y_pred,
-                    footprints.pred,
-                    s.x_ref,
-                    s.y_ref,
-                    footprints.reference,
-                ) {
-                    roll[i].overlapped = true;
+                let r = &mut run.roll[i];
+                let a = opts.limits.clamp(&r.state, &a, DT);
+                let s = kinematics::step(&r.state, &a, DT);
+                let fp = run.footprints;
+                if kinematics::overlap(s.x_pred, s.y_pred, fp.pred, s.x_ref, s.y_ref, fp.reference)
+                {
+                    r.overlapped = true;
                 }
                 next[k] = Some(s);
             }
-            for (k, &i) in active.iter().enumerate() {
-                let s = next[k].unwrap_or(roll[i].state);
-                let r = &mut roll[i];
+            for (k, &(t, i)) in rows.iter().enumerate() {
+                let r = &mut runs[t].roll[i];
+                let s = next[k].unwrap_or(r.state);
                 r.state = s;
                 r.pred
                     .push([s.x_pred as f32, s.y_pred as f32, s.v_pred as f32]);
@@ -357,40 +413,67 @@ pub fn sample_area(
             }
         }
         let last_round = round == opts.max_sample_redraws;
-        let mut still = Vec::new();
-        for (r, &slot) in roll.into_iter().zip(&pending) {
-            let fails_final = r.reached && {
-                let ys = r.state.y_pred - r.state.y_ref;
-                task.gmm.conditional_s_given_t(r.ttlc).density(ys) < opts.final_density_epsilon
-            };
-            if (r.overlapped || fails_final) && !last_round {
-                if r.overlapped {
-                    redraws.overlap += 1;
+        for run in runs.iter_mut() {
+            let mut still = Vec::new();
+            let roll = std::mem::take(&mut run.roll);
+            let pending = std::mem::take(&mut run.pending);
+            for (r, slot) in roll.into_iter().zip(pending) {
+                let fails_final = r.reached && {
+                    let ys = r.state.y_pred - r.state.y_ref;
+                    run.task.gmm.conditional_s_given_t(r.ttlc).density(ys)
+                        < opts.final_density_epsilon
+                };
+                if (r.overlapped || fails_final) && !last_round {
+                    if r.overlapped {
+                        run.redraws.overlap += 1;
+                    } else {
+                        run.redraws.final_state += 1;
+                    }
+                    still.push(slot);
                 } else {
-                    redraws.final_state += 1;
+                    if r.overlapped || fails_final {
+                        run.redraws.exhausted += 1;
+                    }
+                    run.done[slot] = Some(r);
                 }
-                still.push(slot);
-            } else {
-                if r.overlapped || fails_final {
-                    redraws.exhausted += 1;
-                }
-                done[slot] = Some(r);
             }
+            run.pending = still;
         }
-        pending = still;
     }
-    redraws.decoder_calls = session.calls();
-    let samples = done
+    let mut by_task: Vec<Option<AreaSamples>> = tasks.iter().map(|_| None).collect();
+    let mut runs_iter = runs.into_iter();
+    for (slot, task) in by_task.iter_mut().zip(tasks) {
+        if task.area.reference.is_none() {
+            *slot = Some(AreaSamples {
+                samples: vec![],
+                redraws: Redraws::default(),
+            });
+            continue;
+        }
+        let Some(run) = runs_iter.next() else { break };
+        let redraws = run.redraws;
+        let samples = run
+            .done
+            .into_iter()
+            .flatten()
+            .map(|r| Trajectory {
+                ttlc: r.ttlc,
+                reached: r.reached,
+                pred: r.pred,
+                reference: r.reference,
+            })
+            .collect();
+        *slot = Some(AreaSamples { samples, redraws });
+    }
+    Ok(by_task
         .into_iter()
-        .flatten()
-        .map(|r| Trajectory {
-            ttlc: r.ttlc,
-            reached: r.reached,
-            pred: r.pred,
-            reference: r.reference,
+        .map(|s| {
+            s.unwrap_or(AreaSamples {
+                samples: vec![],
+                redraws: Redraws::default(),
+            })
         })
-        .collect();
-    Ok(AreaSamples { samples, redraws })
+        .collect())
 }
 
 /// Per-step mean and covariance of P's position over the samples still running at that step.

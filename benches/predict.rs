@@ -1,0 +1,114 @@
+//! Compute-time benchmark of `Predictor::predict` (no HTTP): one target with 5 areas and a
+//! 16-target scene, N_s = 128, 4 s horizon; plus response size and JSON encoding time for the
+//! output shapes a planner can ask for. Run with `cargo bench --bench predict`.
+//! Uses `models/` (or `SCENECAST_MODELS`), with 2 workers unless `SCENECAST_WORKERS` says otherwise.
+
+use scenecast::api::{OutputOptions, PredictRequest, RequestLimits};
+use scenecast::models::ModelSet;
+use scenecast::predictor::Predictor;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Instant;
+
+fn percentile(v: &mut [f64], q: f64) -> f64 {
+    v.sort_by(|a, b| a.total_cmp(b));
+    v[((v.len() - 1) as f64 * q).round() as usize]
+}
+
+fn load(name: &str) -> PredictRequest {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("examples")
+        .join(name);
+    PredictRequest::from_json(&std::fs::read(&path).expect("example request")).expect("parse")
+}
+
+fn main() {
+    let dir = std::env::var("SCENECAST_MODELS")
+        .map(PathBuf::from)
+        .unwrap_or_else(|_| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models"));
+    let workers: usize = std::env::var("SCENECAST_WORKERS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(2);
+    let models = Arc::new(ModelSet::load(&dir).expect("models"));
+    println!(
+        "models: {} ({}), workers: {workers}",
+        dir.display(),
+        models.manifest.model_version
+    );
+    let p = Predictor::new(models, workers).expect("predictor");
+    let limits = RequestLimits::default();
+    println!("| case | median ms | p90 ms | decoder calls | redraws (step / trajectory) |");
+    println!("|---|---|---|---|---|");
+    let cases = [
+        ("1 target, N_s=128, 4 s", "request.json", 300, false),
+        ("1 target, redraws off", "request.json", 300, true),
+        ("16 targets, N_s=128, 4 s", "request16.json", 60, false),
+        ("16 targets, redraws off", "request16.json", 60, true),
+    ];
+    for (label, file, iters, no_redraws) in cases {
+        let mut req = load(file);
+        req.output = OutputOptions::default();
+        if no_redraws {
+            // Isolates the cost of the roll-outs themselves from the redraws that untrained
+            // models provoke.
+            req.sampler.max_step_redraws = 0;
+            req.sampler.max_sample_redraws = 0;
+        }
+        let valid = req.validate(&limits).expect("valid");
+        for _ in 0..5 {
+            p.predict(&valid).expect("warm-up");
+        }
+        let mut times = Vec::with_capacity(iters);
+        let mut last = None;
+        for _ in 0..iters {
+            let t0 = Instant::now();
+            let r = p.predict(&valid).expect("predict");
+            times.push(t0.elapsed().as_secs_f64() * 1e3);
+            last = Some(r);
+        }
+        let r = last.expect("ran");
+        println!(
+            "| {label} | {:.2} | {:.2} | {} | {} / {} |",
+            percentile(&mut times, 0.5),
+            percentile(&mut times, 0.9),
+            r.redraws.decoder_calls,
+            r.redraws.step,
+            r.redraws.trajectories()
+        );
+    }
+    println!();
+    println!("Response size and JSON encoding, 16 targets x 128 samples x 40 steps:");
+    println!("| output | bytes | encode ms |");
+    println!("|---|---|---|");
+    let shapes: [(&str, serde_json::Value); 4] = [
+        ("everything (default)", serde_json::json!({})),
+        (
+            "16 samples per area, x and y, no reference",
+            serde_json::json!({"samples_per_area": 16, "fields": ["x", "y"], "include_reference": false}),
+        ),
+        (
+            "summaries only (samples_per_area = 0)",
+            serde_json::json!({"samples_per_area": 0}),
+        ),
+        (
+            "weights and distributions only",
+            serde_json::json!({"samples_per_area": 0, "summaries": false}),
+        ),
+    ];
+    for (label, out) in shapes {
+        let mut req = load("request16.json");
+        req.output = serde_json::from_value(out).expect("options");
+        let valid = req.validate(&limits).expect("valid");
+        let r = p.predict(&valid).expect("predict");
+        let mut times = Vec::new();
+        let mut bytes = 0;
+        for _ in 0..20 {
+            let t0 = Instant::now();
+            let b = serde_json::to_vec(&r).expect("encode");
+            times.push(t0.elapsed().as_secs_f64() * 1e3);
+            bytes = b.len();
+        }
+        println!("| {label} | {bytes} | {:.2} |", percentile(&mut times, 0.5));
+    }
+}
