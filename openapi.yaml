@@ -136,7 +136,7 @@ components:
           required: [kind, message]
           properties:
             kind:
-              enum: [malformed_json, invalid_field, limit_exceeded, payload_too_large, overloaded,
+              enum: [malformed_json, invalid_field, limit_exceeded, payload_too_large, overloaded, data,
                      deadline_exceeded, not_ready, model, inference, io]
             message: { type: string }
             field:

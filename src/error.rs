@@ -53,6 +53,18 @@ pub enum Error {
     /// An inference call failed inside tract.
     #[error("inference failed: {0}")]
     Inference(String),
+    /// A data file is malformed: the file, line and column say where.
+    #[error("{path}:{line}: column `{column}`: {reason}")]
+    Data {
+        /// The file.
+        path: String,
+        /// 1-based line.
+        line: usize,
+        /// Column name (or number).
+        column: String,
+        /// What is wrong.
+        reason: String,
+    },
     /// File or stream I/O.
     #[error("{path}: {source}")]
     Io {
@@ -93,6 +105,7 @@ impl Error {
             Error::NotReady => "not_ready",
             Error::Model(_) => "model",
             Error::Inference(_) => "inference",
+            Error::Data { .. } => "data",
             Error::Io { .. } => "io",
         }
     }

@@ -40,6 +40,27 @@ enum Command {
         /// host:port of the server; default 127.0.0.1 and $SCENECAST_PORT (else 8080).
         addr: Option<String>,
     },
+    /// NGSIM-format trajectories -> training arrays, split and summary (see `data::prepare`).
+    Prepare {
+        /// Trajectory files (NGSIM CSV or TXT); each needs `<name>.road.json` beside it.
+        #[arg(required = true)]
+        inputs: Vec<PathBuf>,
+        /// Output directory.
+        #[arg(long)]
+        out: PathBuf,
+        /// One road file for every input instead of the files beside them.
+        #[arg(long)]
+        road: Option<PathBuf>,
+        /// Share of vehicles in the test split.
+        #[arg(long, default_value_t = 0.2)]
+        test_fraction: f64,
+        /// Salt of the split hash.
+        #[arg(long, default_value_t = 0)]
+        split_seed: u64,
+        /// Vehicle ids name the same vehicle across files (windows that share traffic).
+        #[arg(long)]
+        ids_global: bool,
+    },
     /// Write untrained ONNX models of the right shapes (tests, benchmarks).
     SynthModels {
         /// Output directory.
@@ -89,6 +110,33 @@ fn main() -> anyhow::Result<()> {
             let p = Predictor::new(Arc::new(set), workers)?;
             let resp = p.predict(&req)?;
             println!("{}", serde_json::to_string(&resp)?);
+            Ok(())
+        }
+        Command::Prepare {
+            inputs,
+            out,
+            road,
+            test_fraction,
+            split_seed,
+            ids_global,
+        } => {
+            let opts = scenecast::data::prepare::PrepareOptions {
+                test_fraction,
+                split_seed,
+                ids_global,
+                ..Default::default()
+            };
+            let s = scenecast::data::prepare::prepare(&inputs, road.as_deref(), &out, &opts)?;
+            let lc: usize = s.sources.iter().map(|x| x.lane_changes).sum();
+            let lc_id: usize = s.sources.iter().map(|x| x.lane_changes_by_lane_id).sum();
+            eprintln!(
+                "{} sources, {} events ({lc} lane changes; {lc_id} by Lane_ID); SIMP rows {:?}; CVAE rows {:?}; wrote {}",
+                s.sources.len(),
+                s.events.len(),
+                s.simp_rows,
+                s.cvae_rows,
+                out.display()
+            );
             Ok(())
         }
         Command::Healthcheck { addr } => {

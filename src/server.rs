@@ -162,7 +162,7 @@ impl IntoResponse for Error {
             Error::Overloaded(_) | Error::DeadlineExceeded(_) | Error::NotReady => {
                 StatusCode::SERVICE_UNAVAILABLE
             }
-            Error::Model(_) | Error::Inference(_) | Error::Io { .. } => {
+            Error::Model(_) | Error::Inference(_) | Error::Data { .. } | Error::Io { .. } => {
                 StatusCode::INTERNAL_SERVER_ERROR
             }
         };

@@ -1,0 +1,370 @@
+//! Lane-change and lane-keep events (paper Section III-A) and their training rows.
+//!
+//! A lane change is the frame where the smoothed centre crosses a lane mark into an adjacent
+//! lane, the old lane held for at least [`HOLD_FRAMES`] before and the new one after. Up to
+//! [`WINDOW`] frames before the crossing each give one SIMP row (features of that frame, the
+//! area the vehicle ends in, y_s and y_t) and one CVAE transition of that area's motion model.
+//! A lane-keep event is one window of [`WINDOW`] frames per vehicle with no lane change; its
+//! "crossing" is the window's end. Areas, reference vehicles and features come from `areas` and
+//! `features`: the code the server runs.
+
+use crate::areas::{self, Agent, Area, MotionModel, N_AREAS, Neighbours};
+use crate::data::ekf::{self, EkfParams, Smoothed};
+use crate::data::ngsim::Track;
+use crate::features::{self, JointState, N_SIMP_FEATURES, Observed};
+use crate::scene::{Road, Scene, Vehicle};
+use std::collections::BTreeMap;
+
+/// Frames before a crossing used as prediction starts (4 s at 10 Hz).
+pub const WINDOW: usize = 40;
+/// Frames a lane must be held on both sides of a crossing (1 s).
+pub const HOLD_FRAMES: usize = 10;
+/// Frame period (s).
+pub const DT: f64 = 0.1;
+
+/// A smoothed track with lanes.
+#[derive(Debug, Clone)]
+pub struct SmoothedTrack {
+    /// Vehicle id.
+    pub vehicle: u64,
+    /// Frame numbers.
+    pub frames: Vec<i64>,
+    /// Smoothed states per frame.
+    pub states: Vec<Smoothed>,
+    /// Lane per frame, from the smoothed lateral position.
+    pub lanes: Vec<u32>,
+    /// Length (m).
+    pub length: f64,
+    /// Width (m).
+    pub width: f64,
+    /// NGSIM class.
+    pub class: u8,
+}
+
+impl SmoothedTrack {
+    /// Row of a frame, if the vehicle is present.
+    pub fn row(&self, frame: i64) -> Option<usize> {
+        self.frames.binary_search(&frame).ok()
+    }
+}
+
+/// One file's traffic: smoothed tracks and a frame index.
+#[derive(Debug, Clone)]
+pub struct Traffic {
+    /// The road.
+    pub road: Road,
+    /// Tracks, by vehicle id.
+    pub tracks: Vec<SmoothedTrack>,
+    by_frame: BTreeMap<i64, Vec<(usize, usize)>>,
+    by_id: BTreeMap<u64, usize>,
+}
+
+/// Lane of a lateral position, clamped to the outer lanes when off the road.
+pub fn lane_clamped(road: &Road, x: f64) -> u32 {
+    road.lane_of(x).unwrap_or(if x < road.markings()[0] {
+        1
+    } else {
+        road.lanes()
+    })
+}
+
+impl Traffic {
+    /// Smooths every track with the EKF and indexes frames.
+    pub fn new(road: Road, tracks: &[Track], params: &EkfParams) -> Traffic {
+        let smoothed: Vec<SmoothedTrack> = tracks
+            .iter()
+            .filter(|t| !t.rows.is_empty())
+            .map(|t| {
+                let times: Vec<f64> = t.rows.iter().map(|r| r.frame as f64 * DT).collect();
+                let xs: Vec<f64> = t.rows.iter().map(|r| r.x).collect();
+                let ys: Vec<f64> = t.rows.iter().map(|r| r.y).collect();
+                let states = ekf::smooth(&times, &xs, &ys, t.rows[0].speed, params);
+                let lanes = states.iter().map(|s| lane_clamped(&road, s.x)).collect();
+                SmoothedTrack {
+                    vehicle: t.vehicle,
+                    frames: t.rows.iter().map(|r| r.frame).collect(),
+                    states,
+                    lanes,
+                    length: t.rows[0].length,
+                    width: t.rows[0].width,
+                    class: t.rows[0].class,
+                }
+            })
+            .collect();
+        let mut by_frame: BTreeMap<i64, Vec<(usize, usize)>> = BTreeMap::new();
+        let mut by_id = BTreeMap::new();
+        for (ti, t) in smoothed.iter().enumerate() {
+            by_id.insert(t.vehicle, ti);
+            for (ri, f) in t.frames.iter().enumerate() {
+                by_frame.entry(*f).or_default().push((ti, ri));
+            }
+        }
+        Traffic {
+            road,
+            tracks: smoothed,
+            by_frame,
+            by_id,
+        }
+    }
+
+    /// The scene at a frame, as the server would receive it.
+    pub fn scene(&self, frame: i64) -> Option<Scene> {
+        let rows = self.by_frame.get(&frame)?;
+        let vehicles = rows
+            .iter()
+            .map(|&(ti, ri)| {
+                let t = &self.tracks[ti];
+                let s = &t.states[ri];
+                Vehicle {
+                    id: t.vehicle,
+                    x: s.x,
+                    y: s.y,
+                    speed: s.speed,
+                    lateral_velocity: s.lateral_velocity,
+                    acceleration: s.acceleration,
+                    length: t.length,
+                    width: t.width,
+                    lane: t.lanes[ri],
+                }
+            })
+            .collect();
+        Scene::new(self.road.clone(), vehicles).ok()
+    }
+
+    /// A vehicle's state at a frame.
+    pub fn state(&self, vehicle: u64, frame: i64) -> Option<&Smoothed> {
+        let t = &self.tracks[*self.by_id.get(&vehicle)?];
+        t.row(frame).map(|r| &t.states[r])
+    }
+}
+
+/// Kind of event.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EventKind {
+    /// A lane change to the left.
+    LaneChangeLeft,
+    /// A lane change to the right.
+    LaneChangeRight,
+    /// A lane-keep window.
+    Keep,
+}
+
+/// An event: a vehicle and the frame it ends at (the crossing, or the keep window's end).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Event {
+    /// Kind.
+    pub kind: EventKind,
+    /// Vehicle id.
+    pub vehicle: u64,
+    /// Crossing frame (first frame in the new lane) or keep window end.
+    pub end: i64,
+    /// First frame used as a prediction start.
+    pub start: i64,
+}
+
+/// Lane changes of one track by the crossing rule.
+pub fn lane_changes(t: &SmoothedTrack) -> Vec<Event> {
+    let mut out = Vec::new();
+    // Runs of one lane over contiguous frames.
+    let mut runs: Vec<(usize, usize)> = Vec::new();
+    let mut start = 0;
+    for k in 1..=t.lanes.len() {
+        if k == t.lanes.len() || t.lanes[k] != t.lanes[k - 1] || t.frames[k] != t.frames[k - 1] + 1
+        {
+            runs.push((start, k));
+            start = k;
+        }
+    }
+    for w in runs.windows(2) {
+        let ((a0, a1), (b0, b1)) = (w[0], w[1]);
+        let (old, new) = (t.lanes[a0], t.lanes[b0]);
+        let contiguous = t.frames[b0] == t.frames[a1 - 1] + 1;
+        if contiguous && old.abs_diff(new) == 1 && a1 - a0 >= HOLD_FRAMES && b1 - b0 >= HOLD_FRAMES
+        {
+            let first = a1.saturating_sub(WINDOW).max(a0);
+            out.push(Event {
+                kind: if new < old {
+                    EventKind::LaneChangeLeft
+                } else {
+                    EventKind::LaneChangeRight
+                },
+                vehicle: t.vehicle,
+                end: t.frames[b0],
+                start: t.frames[first],
+            });
+        }
+    }
+    out
+}
+
+/// The first lane-keep window of a track that touches no lane change (with a 1 s margin).
+pub fn keep_window(t: &SmoothedTrack, changes: &[Event]) -> Option<Event> {
+    let n = t.frames.len();
+    let margin = HOLD_FRAMES as i64;
+    (0..n.saturating_sub(WINDOW)).find_map(|s| {
+        let e = s + WINDOW;
+        let same_lane = t.lanes[s..=e].iter().all(|&l| l == t.lanes[s]);
+        let contiguous = t.frames[e] - t.frames[s] == WINDOW as i64;
+        let clear = changes
+            .iter()
+            .all(|c| t.frames[e] + margin < c.start || t.frames[s] > c.end + margin);
+        (same_lane && contiguous && clear).then(|| Event {
+            kind: EventKind::Keep,
+            vehicle: t.vehicle,
+            end: t.frames[e],
+            start: t.frames[s],
+        })
+    })
+}
+
+/// One SIMP training row.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SimpRow {
+    /// Features of the frame.
+    pub features: [f32; N_SIMP_FEATURES],
+    /// Which areas exist.
+    pub mask: [bool; N_AREAS],
+    /// The area the vehicle ends in (0-based).
+    pub area: usize,
+    /// y_s: P's front relative to the reference's front at the event end (m).
+    pub y_s: f32,
+    /// y_t: time from this frame to the event end (s).
+    pub y_t: f32,
+}
+
+/// One CVAE transition.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CvaeRow {
+    /// Motion model.
+    pub model: MotionModel,
+    /// Condition (s_t, o_t, T_j), as `features::cvae_condition` writes it.
+    pub cond: Vec<f32>,
+    /// Action {dx_pred, dv_pred, dx_ref, dv_ref} to the next frame.
+    pub action: [f32; 4],
+}
+
+/// Rows of one event.
+#[derive(Debug, Clone, Default)]
+pub struct EventRows {
+    /// SIMP rows, one per usable frame.
+    pub simp: Vec<SimpRow>,
+    /// CVAE transitions; pass rows also yield a pass-without-time row.
+    pub cvae: Vec<CvaeRow>,
+}
+
+/// Where a (real or virtual) reference is at `frame`, extrapolating a virtual one at constant speed.
+fn agent_at(traffic: &Traffic, a: &Agent, from: i64, frame: i64) -> Option<(f64, f64, f64)> {
+    match a.id {
+        Some(id) => traffic.state(id, frame).map(|s| (s.x, s.y, s.speed)),
+        None => Some((a.x, a.y + a.speed * (frame - from) as f64 * DT, a.speed)),
+    }
+}
+
+/// Builds the SIMP rows and CVAE transitions of an event.
+pub fn event_rows(traffic: &Traffic, ev: &Event) -> EventRows {
+    let mut out = EventRows::default();
+    let Some(end_state) = traffic.state(ev.vehicle, ev.end) else {
+        return out;
+    };
+    for f in ev.start..ev.end {
+        let Some(scene) = traffic.scene(f) else {
+            continue;
+        };
+        let Some(p) = scene.get(ev.vehicle) else {
+            continue;
+        };
+        let n = Neighbours::find(&scene, p);
+        let ia = areas::insertion_areas(&scene, p, &n);
+        let area = match ev.kind {
+            EventKind::Keep => Area::Keep,
+            EventKind::LaneChangeLeft | EventKind::LaneChangeRight => {
+                let left = ev.kind == EventKind::LaneChangeLeft;
+                let (behind, ahead) = if left {
+                    (Area::LeftBehind, Area::LeftAhead)
+                } else {
+                    (Area::RightBehind, Area::RightAhead)
+                };
+                // The reference is the area pair's car2/car6 at this frame; P passes it if its front
+                // is ahead of the reference's at the crossing.
+                match ia[ahead.index()].reference {
+                    Some(r) if !r.is_virtual() => match agent_at(traffic, &r, f, ev.end) {
+                        Some((_, y_ref, _)) => {
+                            if end_state.y > y_ref {
+                                ahead
+                            } else {
+                                behind
+                            }
+                        }
+                        None => continue,
+                    },
+                    Some(_) => ahead,
+                    None => continue,
+                }
+            }
+        };
+        let ins = &ia[area.index()];
+        if !ins.exists {
+            continue;
+        }
+        let Some(r) = ins.reference else { continue };
+        let Some((_, y_ref_end, _)) = agent_at(traffic, &r, f, ev.end) else {
+            continue;
+        };
+        let mask: [bool; N_AREAS] = std::array::from_fn(|a| ia[a].exists);
+        let t_rem = (ev.end - f) as f64 * DT;
+        out.simp.push(SimpRow {
+            features: features::simp_features(&scene.road, p, &n),
+            mask,
+            area: area.index(),
+            y_s: (end_state.y - y_ref_end) as f32,
+            y_t: t_rem as f32,
+        });
+        // Transition to the next frame of P and the reference.
+        let (Some(p1), Some((xr1, _, vr1))) = (
+            traffic.state(ev.vehicle, f + 1),
+            agent_at(traffic, &r, f, f + 1),
+        ) else {
+            continue;
+        };
+        let s = JointState::new(&Agent::of(p), &r);
+        let observed = ins.observed.map(|o| {
+            o.map(|o| Observed {
+                y: o.y,
+                speed: o.speed,
+            })
+        });
+        let action = [
+            (p1.x - p.x) as f32,
+            (p1.speed - p.speed) as f32,
+            (xr1 - r.x) as f32,
+            (vr1 - r.speed) as f32,
+        ];
+        let models: &[MotionModel] = match area.model() {
+            MotionModel::Pass => &[MotionModel::Pass, MotionModel::PassNoTime],
+            m => &[m][..],
+        };
+        for &m in models {
+            let mut cond = vec![0f32; features::condition_len(m)];
+            features::cvae_condition(m, &s, &observed, t_rem, &mut cond);
+            out.cvae.push(CvaeRow {
+                model: m,
+                cond,
+                action,
+            });
+        }
+    }
+    out
+}
+
+/// All events of a file: every lane change, and one keep window per vehicle.
+pub fn events(traffic: &Traffic) -> Vec<Event> {
+    let mut out = Vec::new();
+    for t in &traffic.tracks {
+        let lc = lane_changes(t);
+        if let Some(k) = keep_window(t, &lc) {
+            out.push(k);
+        }
+        out.extend(lc);
+    }
+    out
+}

@@ -1,0 +1,253 @@
+//! The data path on fixtures made here: a synthetic NGSIM file with known lane changes goes
+//! through `prepare`; the events, labels, arrays and split are checked.
+
+use scenecast::data::ngsim::{self, FT, Record, Track};
+use scenecast::data::prepare::{PrepareOptions, prepare};
+use std::path::Path;
+
+const LANE: f64 = 3.6;
+
+/// A vehicle at constant speed in `lane`, optionally changing to `to` with a cosine lateral
+/// profile of 4 s centred on `t_cross` seconds.
+fn vehicle(
+    id: u64,
+    lane: u32,
+    y0: f64,
+    v: f64,
+    frames: std::ops::Range<i64>,
+    change: Option<(u32, f64)>,
+) -> Track {
+    let rows = frames
+        .map(|f| {
+            let t = f as f64 * 0.1;
+            let centre = |l: u32| (l as f64 - 0.5) * LANE;
+            let x = match change {
+                Some((to, tc)) => {
+                    let u = ((t - (tc - 2.0)) / 4.0).clamp(0.0, 1.0);
+                    centre(lane)
+                        + (centre(to) - centre(lane))
+                            * 0.5
+                            * (1.0 - (std::f64::consts::PI * u).cos())
+                }
+                None => centre(lane),
+            };
+            Record {
+                vehicle: id,
+                frame: f,
+                x,
+                y: y0 + v * t,
+                length: 4.6,
+                width: 1.9,
+                class: 2,
+                speed: v,
+                acceleration: 0.0,
+                lane: lane as i64,
+            }
+        })
+        .collect();
+    Track { vehicle: id, rows }
+}
+
+fn write_fixture(dir: &Path, name: &str, tracks: &[Track]) -> std::path::PathBuf {
+    let csv = dir.join(format!("{name}.csv"));
+    std::fs::write(&csv, ngsim::write_csv(tracks)).unwrap();
+    let markings: Vec<f64> = (0..=3).map(|k| k as f64 * LANE / FT).collect();
+    std::fs::write(
+        dir.join(format!("{name}.road.json")),
+        serde_json::json!({"lane_markings_ft": markings}).to_string(),
+    )
+    .unwrap();
+    csv
+}
+
+fn read_npy_shape(path: &Path) -> Vec<usize> {
+    let b = std::fs::read(path).unwrap();
+    assert_eq!(&b[..6], b"\x93NUMPY");
+    let len = u16::from_le_bytes([b[8], b[9]]) as usize;
+    assert_eq!((10 + len) % 64, 0, "header not aligned");
+    let h = std::str::from_utf8(&b[10..10 + len]).unwrap();
+    let s = &h[h.find("'shape': (").unwrap() + 10..];
+    let s = &s[..s.find(')').unwrap()];
+    let shape: Vec<usize> = s
+        .split(',')
+        .filter(|x| !x.trim().is_empty())
+        .map(|x| x.trim().parse().unwrap())
+        .collect();
+    let n: usize = shape.iter().product();
+    let elem = if h.contains("<i8") { 8 } else { 4 };
+    assert_eq!(b.len(), 10 + len + n * elem);
+    shape
+}
+
+fn read_f32(path: &Path) -> Vec<f32> {
+    let b = std::fs::read(path).unwrap();
+    let len = u16::from_le_bytes([b[8], b[9]]) as usize;
+    b[10 + len..]
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect()
+}
+
+fn read_i64(path: &Path) -> Vec<i64> {
+    let b = std::fs::read(path).unwrap();
+    let len = u16::from_le_bytes([b[8], b[9]]) as usize;
+    b[10 + len..]
+        .chunks_exact(8)
+        .map(|c| i64::from_le_bytes(c.try_into().unwrap()))
+        .collect()
+}
+
+fn lc_end_plus_margin(s: &scenecast::data::prepare::Summary) -> i64 {
+    s.events
+        .iter()
+        .find(|e| e.kind != "keep")
+        .map(|e| e.end + 10)
+        .unwrap()
+}
+
+#[test]
+fn lane_change_is_found_labelled_and_written() {
+    let dir = tempfile::tempdir().unwrap();
+    // P (1) in lane 2 at 20 m/s crosses into lane 1 at t = 6 s; car2 (2) in lane 1 is slower and
+    // starts 5 m behind, so P passes it: area 2. Vehicle 3 keeps lane 3.
+    let tracks = vec![
+        vehicle(1, 2, 100.0, 20.0, 0..120, Some((1, 6.0))),
+        vehicle(2, 1, 95.0, 17.0, 0..120, None),
+        vehicle(3, 3, 80.0, 18.0, 0..120, None),
+    ];
+    let csv = write_fixture(dir.path(), "fixture", &tracks);
+    let out = dir.path().join("prep");
+    let opts = PrepareOptions {
+        test_fraction: 0.0,
+        ..Default::default()
+    };
+    let s = prepare(&[csv], None, &out, &opts).unwrap();
+    assert_eq!(s.sources[0].lane_changes, 1);
+    let lc: Vec<_> = s
+        .events
+        .iter()
+        .filter(|e| e.kind == "lane_change_left")
+        .collect();
+    assert_eq!(lc.len(), 1);
+    assert_eq!(lc[0].vehicle, 1);
+    // The centre crosses the marking at 6.0 s: frame 60 is the first frame in lane 1.
+    assert!(
+        (lc[0].end - 60).abs() <= 1,
+        "crossing at frame {}",
+        lc[0].end
+    );
+    assert_eq!(lc[0].rows, 40);
+    assert_eq!(s.simp_rows["train"]["2"], 40);
+    assert_eq!(s.simp_rows["train"]["1"], 0);
+    // One keep window per vehicle; P's comes after its lane change, 1 s clear of it.
+    assert_eq!(s.event_counts["train"]["keep"], 3);
+    let p_keep = s
+        .events
+        .iter()
+        .find(|e| e.kind == "keep" && e.vehicle == 1)
+        .unwrap();
+    assert!(p_keep.start > lc_end_plus_margin(&s));
+
+    let simp = out.join("simp/train");
+    let n = read_npy_shape(&simp.join("features.npy"))[0];
+    assert_eq!(read_npy_shape(&simp.join("features.npy")), vec![n, 35]);
+    assert_eq!(read_npy_shape(&simp.join("mask.npy")), vec![n, 5]);
+    assert_eq!(read_npy_shape(&simp.join("area.npy")), vec![n]);
+    let area = read_i64(&simp.join("area.npy"));
+    let y = read_f32(&simp.join("y.npy"));
+    let lc_rows: Vec<usize> = (0..n).filter(|&i| area[i] == 1).collect();
+    // y_t counts down 4.0 .. 0.1 s; y_s is P's lead over car2 at the crossing: 5 m + 3 m/s * 6 s.
+    let yt: Vec<f32> = lc_rows.iter().map(|&i| y[2 * i + 1]).collect();
+    assert!(
+        (yt[0] - 4.0).abs() < 0.11 && (yt[39] - 0.1).abs() < 0.11,
+        "{yt:?}"
+    );
+    let ys = y[2 * lc_rows[0]];
+    assert!((ys - 23.0).abs() < 1.0, "y_s {ys}");
+    // CVAE: 40 pass transitions (and as many without time), each with the pass layout.
+    assert_eq!(s.cvae_rows["train"]["pass"], 40);
+    assert_eq!(s.cvae_rows["train"]["pass_notime"], 40);
+    assert_eq!(
+        read_npy_shape(&out.join("cvae/pass/train/cond.npy")),
+        vec![40, 11]
+    );
+    assert_eq!(
+        read_npy_shape(&out.join("cvae/pass_notime/train/cond.npy")),
+        vec![40, 10]
+    );
+    let act = read_f32(&out.join("cvae/pass/train/action.npy"));
+    // P moves left (dx < 0) while changing lanes; car2's speed is constant.
+    assert!(act.chunks(4).map(|a| a[0]).sum::<f32>() < -1.0);
+    assert!(act.chunks(4).all(|a| a[3].abs() < 0.05));
+}
+
+#[test]
+fn split_keeps_every_vehicle_on_one_side() {
+    let dir = tempfile::tempdir().unwrap();
+    // 60 vehicles, half of them changing lanes twice (right then left), in two files.
+    let mut inputs = vec![];
+    for file in 0..2 {
+        let tracks: Vec<Track> = (0..60)
+            .map(|i| {
+                let lane = 1 + (i % 3) as u32;
+                let y0 = 20.0 + 9.0 * (i / 3) as f64;
+                if i % 2 == 0 && lane < 3 {
+                    vehicle(i, lane, y0, 18.0, 0..100, Some((lane + 1, 5.0)))
+                } else {
+                    vehicle(i, lane, y0, 18.0, 0..100, None)
+                }
+            })
+            .collect();
+        inputs.push(write_fixture(dir.path(), &format!("f{file}"), &tracks));
+    }
+    let out = dir.path().join("prep");
+    let opts = PrepareOptions {
+        test_fraction: 0.5,
+        ..Default::default()
+    };
+    let s = prepare(&inputs, None, &out, &opts).unwrap();
+    let mut side = std::collections::HashMap::new();
+    for e in &s.events {
+        let prev = side.insert((e.source.clone(), e.vehicle), e.split);
+        assert!(
+            prev.is_none() || prev == Some(e.split),
+            "vehicle {} of {} on both sides",
+            e.vehicle,
+            e.source
+        );
+    }
+    let test = side.values().filter(|&&s| s == "test").count();
+    assert!(
+        test > 20 && test < 100,
+        "test vehicles {test} of {}",
+        side.len()
+    );
+    // Rows follow their event's side.
+    let ev_test = read_i64(&out.join("simp/test/event.npy"));
+    assert!(
+        ev_test
+            .iter()
+            .all(|&i| s.events[i as usize].split == "test")
+    );
+    let ev_train = read_i64(&out.join("simp/train/event.npy"));
+    assert!(
+        ev_train
+            .iter()
+            .all(|&i| s.events[i as usize].split == "train")
+    );
+    // With global ids the same vehicle id lands on one side in every file.
+    let g = prepare(
+        &inputs,
+        None,
+        &dir.path().join("g"),
+        &PrepareOptions {
+            ids_global: true,
+            ..opts
+        },
+    )
+    .unwrap();
+    let mut by_id = std::collections::HashMap::new();
+    for e in &g.events {
+        assert_eq!(*by_id.entry(e.vehicle).or_insert(e.split), e.split);
+    }
+}
