@@ -61,6 +61,12 @@ enum Command {
         #[arg(long)]
         ids_global: bool,
     },
+    /// Traffic statistics of NGSIM-format files (calibration of simulated against real traffic).
+    Stats {
+        /// Trajectory files, each with `<name>.road.json` beside it.
+        #[arg(required = true)]
+        inputs: Vec<PathBuf>,
+    },
     /// Write untrained ONNX models of the right shapes (tests, benchmarks).
     SynthModels {
         /// Output directory.
@@ -136,6 +142,23 @@ fn main() -> anyhow::Result<()> {
                 s.simp_rows,
                 s.cvae_rows,
                 out.display()
+            );
+            Ok(())
+        }
+        Command::Stats { inputs } => {
+            let mut traffics = Vec::new();
+            for i in &inputs {
+                let road = scenecast::data::road::read(&scenecast::data::road::beside(i))?;
+                let tracks = scenecast::data::ngsim::read(i)?;
+                traffics.push(scenecast::data::events::Traffic::new(
+                    road,
+                    &tracks,
+                    &Default::default(),
+                ));
+            }
+            println!(
+                "{}",
+                serde_json::to_string_pretty(&scenecast::data::stats::stats(&traffics))?
             );
             Ok(())
         }

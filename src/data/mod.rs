@@ -10,3 +10,4 @@ pub mod events;
 pub mod ngsim;
 pub mod prepare;
 pub mod road;
+pub mod stats;

@@ -1,0 +1,188 @@
+#!/usr/bin/env python3
+"""Simulated US-101-like traffic with SUMO, converted to the NGSIM CSV format.
+
+    python3 sumo/generate.py --minutes 30 --seed 1 --out data/sumo
+
+writes <out>/sumo_us101_s<seed>.csv (NGSIM columns, feet) and .road.json beside it, so that
+`scenecast prepare` reads simulated and real traffic with one reader. The scenario (us101.*.xml
+beside this file) follows the NGSIM US-101 study area: 640 m, five mainline lanes, an
+auxiliary lane from the on-ramp to the off-ramp. SUMO runs the sublane model (lane changes are
+continuous in time) at 0.1 s steps with heterogeneous drivers. Teleports are disabled; vehicles
+involved in a collision are dropped from the output (and counted).
+"""
+import argparse
+import csv
+import json
+import os
+import random
+import subprocess
+import sys
+import tempfile
+import xml.etree.ElementTree as ET
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+FT = 0.3048
+
+# Driver and vehicle types: (id, probability, attributes). Calibrated against the real US-101
+# windows (docs/calibration.md).
+VTYPES = [
+    ("normal", 0.55, dict(length="4.6", width="1.85", accel="2.0", decel="4.5", sigma="0.5", tau="0.9",
+                          speedFactor="normc(1.0,0.1,0.7,1.3)", lcSpeedGain="0.5", lcCooperative="1.0",
+                          lcAssertive="1.0", lcImpatience="0.2", maxSpeedLat="1.2", minGap="2.0")),
+    ("eager", 0.22, dict(length="4.5", width="1.8", accel="2.6", decel="4.5", sigma="0.35", tau="0.7",
+                         speedFactor="normc(1.1,0.1,0.8,1.4)", lcSpeedGain="1.2", lcCooperative="0.6",
+                         lcAssertive="1.6", lcImpatience="0.6", maxSpeedLat="1.6", minGap="1.5")),
+    ("calm", 0.17, dict(length="4.8", width="1.9", accel="1.6", decel="4.0", sigma="0.7", tau="1.4",
+                        speedFactor="normc(0.92,0.08,0.7,1.2)", lcSpeedGain="0.25", lcKeepRight="1.5",
+                        lcAssertive="0.8", maxSpeedLat="1.0", minGap="2.5")),
+    ("truck", 0.06, dict(vClass="truck", length="13.0", width="2.5", accel="1.0", decel="3.5", sigma="0.5",
+                         tau="1.6", speedFactor="normc(0.85,0.05,0.7,1.0)", lcSpeedGain="0.3",
+                         maxSpeedLat="0.8", minGap="3.0")),
+]
+
+# Demand (veh/h) per route; the downstream edge is slower, which backs traffic up into the
+# study area as the real bottleneck does.
+ROUTES = [
+    ("through", "approach study down", 6000),
+    ("exit", "approach study offramp", 350),
+    ("merge", "onramp study down", 450),
+    ("ramp_to_ramp", "onramp study offramp", 50),
+]
+DOWNSTREAM_SPEED = 13.0
+# Speed limit of approach and study section (m/s). The real windows are congested (median
+# 14 m/s); a short simulation of a 1.6 km road does not build that queue by itself, so the
+# section's limit is set where the congested regime lives (docs/calibration.md).
+SECTION_SPEED = 16.0
+
+
+def run(cmd, **kw):
+    r = subprocess.run(cmd, capture_output=True, text=True, **kw)
+    if r.returncode != 0:
+        sys.exit(f"{cmd[0]} failed:\n{r.stdout}\n{r.stderr}")
+    return r
+
+
+def build_net(work):
+    net = os.path.join(work, "us101.net.xml")
+    run(["netconvert", "--node-files", os.path.join(HERE, "us101.nod.xml"),
+         "--edge-files", os.path.join(HERE, "us101.edg.xml"),
+         "--connection-files", os.path.join(HERE, "us101.con.xml"),
+         "--no-turnarounds", "true", "-o", net])
+    tree = ET.parse(net)
+    speeds = {"down": DOWNSTREAM_SPEED, "approach": SECTION_SPEED, "study": SECTION_SPEED}
+    for e in tree.getroot().iter("edge"):
+        if e.get("id") in speeds:
+            for lane in e.iter("lane"):
+                lane.set("speed", str(speeds[e.get("id")]))
+    tree.write(net)
+    return net
+
+
+def write_routes(path, seconds):
+    with open(path, "w") as f:
+        f.write("<routes>\n  <vTypeDistribution id=\"mix\">\n")
+        for vid, p, attrs in VTYPES:
+            a = " ".join(f'{k}="{v}"' for k, v in attrs.items())
+            f.write(f'    <vType id="{vid}" probability="{p}" laneChangeModel="SL2015" {a}/>\n')
+        f.write("  </vTypeDistribution>\n")
+        for rid, edges, vph in ROUTES:
+            f.write(f'  <route id="{rid}" edges="{edges}"/>\n')
+        for rid, _, vph in ROUTES:
+            f.write(f'  <flow id="{rid}" route="{rid}" type="mix" begin="0" end="{seconds}" '
+                    f'vehsPerHour="{vph}" departLane="best" departSpeed="max" departPos="base"/>\n')
+        f.write("</routes>\n")
+
+
+def study_geometry(net):
+    root = ET.parse(net).getroot()
+    for e in root.iter("edge"):
+        if e.get("id") == "study":
+            lanes = sorted(e.iter("lane"), key=lambda l: int(l.get("index")))
+            pts = [[tuple(map(float, p.split(","))) for p in l.get("shape").split()] for l in lanes]
+            widths = [float(l.get("width")) for l in lanes]
+            x0, x1 = pts[0][0][0], pts[0][-1][0]
+            centres = [p[0][1] for p in pts]  # lane 0 (right) first
+            return x0, x1, centres, widths
+    sys.exit("no study edge")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--minutes", type=float, default=30.0, help="recorded minutes after warm-up")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--warmup", type=float, default=180.0, help="seconds simulated before recording")
+    ap.add_argument("--out", required=True)
+    args = ap.parse_args()
+    os.makedirs(args.out, exist_ok=True)
+    total = args.warmup + 60.0 * args.minutes
+    with tempfile.TemporaryDirectory() as work:
+        net = build_net(work)
+        routes = os.path.join(work, "routes.rou.xml")
+        write_routes(routes, total)
+        fcd = os.path.join(work, "fcd.xml")
+        coll = os.path.join(work, "collisions.xml")
+        stats = os.path.join(work, "stats.xml")
+        run(["sumo", "-n", net, "-r", routes, "--step-length", "0.1", "--lateral-resolution", "0.4",
+             "--seed", str(args.seed), "--begin", "0", "--end", str(total),
+             "--time-to-teleport", "-1", "--collision.action", "warn", "--collision-output", coll,
+             "--collision.mingap-factor", "0", "--statistic-output", stats,
+             "--fcd-output", fcd, "--fcd-output.acceleration", "true", "--device.fcd.begin", str(args.warmup),
+             "--no-step-log", "true", "--no-warnings", "true"])
+        x0, x1, centres, widths = study_geometry(net)
+        left_edge = centres[-1] + widths[-1] / 2
+        # Markings left to right, in the NGSIM frame (Local_X from the left edge).
+        marks = [0.0] + [left_edge - (centres[i] - widths[i] / 2) for i in range(len(centres) - 1, -1, -1)]
+        collided = set()
+        for c in ET.parse(coll).getroot().iter("collision"):
+            collided.add(c.get("collider"))
+            collided.add(c.get("victim"))
+        teleports = 0
+        for t in ET.parse(stats).getroot().iter("teleports"):
+            teleports = int(t.get("total", "0"))
+        types = {vid: attrs for vid, _, attrs in VTYPES}
+        ids = {}
+        rows = {}
+        n_lanes = len(centres)
+        for _, el in ET.iterparse(fcd, events=("end",)):
+            if el.tag != "timestep":
+                continue
+            frame = round((float(el.get("time")) - args.warmup) * 10)
+            for v in el.iter("vehicle"):
+                lane = v.get("lane", "")
+                vid = v.get("id")
+                if not lane.startswith("study_") or vid in collided:
+                    continue
+                x, y = float(v.get("x")), float(v.get("y"))
+                if not (x0 <= x <= x1):
+                    continue
+                num = ids.setdefault(vid, len(ids) + 1)
+                t = types[v.get("type")]
+                rows.setdefault(num, []).append((frame, left_edge - y, x - x0, float(t["length"]), float(t["width"]),
+                                                 3 if t.get("vClass") == "truck" else 2, float(v.get("speed")),
+                                                 float(v.get("acceleration", "0")),
+                                                 n_lanes - int(lane.split("_")[1])))
+            el.clear()
+    name = f"sumo_us101_s{args.seed}"
+    path = os.path.join(args.out, name + ".csv")
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["Vehicle_ID", "Frame_ID", "Total_Frames", "Global_Time", "Local_X", "Local_Y", "Global_X",
+                    "Global_Y", "v_length", "v_Width", "v_Class", "v_Vel", "v_Acc", "Lane_ID", "Preceding",
+                    "Following", "Space_Headway", "Time_Headway"])
+        for num in sorted(rows):
+            r = rows[num]
+            for (frame, lx, ly, ln, wd, cls, sp, acc, lane) in r:
+                w.writerow([num, frame, len(r), frame * 100, f"{lx / FT:.3f}", f"{ly / FT:.3f}", f"{lx / FT:.3f}",
+                            f"{ly / FT:.3f}", f"{ln / FT:.2f}", f"{wd / FT:.2f}", cls, f"{sp / FT:.3f}",
+                            f"{acc / FT:.3f}", lane, 0, 0, "0.000", "0.000"])
+    with open(os.path.join(args.out, name + ".road.json"), "w") as f:
+        json.dump({"lane_markings_ft": [round(m / FT, 3) for m in marks],
+                   "source": f"SUMO {name}: sumo/generate.py --minutes {args.minutes} --seed {args.seed}",
+                   "notes": "Lane 6 is the auxiliary lane (on-ramp to off-ramp).",
+                   "collided_vehicles_dropped": len(collided), "teleports": teleports}, f, indent=1)
+    print(f"{path}: {len(rows)} vehicles, {sum(len(r) for r in rows.values())} rows; "
+          f"{len(collided)} collided vehicles dropped, {teleports} teleports")
+
+
+if __name__ == "__main__":
+    main()

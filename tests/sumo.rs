@@ -1,0 +1,61 @@
+//! Simulated traffic end to end: SUMO (installed by scripts/test) generates 30 s of US-101-like
+//! traffic, converted to NGSIM CSV, and `prepare` turns it into training arrays.
+
+use std::process::Command;
+
+#[test]
+fn sumo_traffic_goes_through_prepare() {
+    let dir = tempfile::tempdir().unwrap();
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/sumo/generate.py");
+    let out = Command::new("python3")
+        .args([
+            script,
+            "--minutes",
+            "0.5",
+            "--warmup",
+            "60",
+            "--seed",
+            "3",
+            "--out",
+        ])
+        .arg(dir.path())
+        .output()
+        .expect("python3");
+    assert!(
+        out.status.success(),
+        "generate.py failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let csv = dir.path().join("sumo_us101_s3.csv");
+    let road: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.path().join("sumo_us101_s3.road.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(
+        road["lane_markings_ft"].as_array().unwrap().len(),
+        7,
+        "five lanes plus the auxiliary lane"
+    );
+    assert_eq!(road["teleports"], 0);
+    let tracks = scenecast::data::ngsim::read(&csv).unwrap();
+    assert!(tracks.len() > 50, "{} vehicles", tracks.len());
+    // Positions are inside the road and 0.1 s apart, as NGSIM's.
+    for t in &tracks {
+        assert!(t.rows.windows(2).all(|w| w[1].frame == w[0].frame + 1));
+        assert!(
+            t.rows
+                .iter()
+                .all(|r| r.x > 0.0 && r.x < 22.0 && (1..=6).contains(&r.lane))
+        );
+    }
+    let prep = dir.path().join("prep");
+    let opts = scenecast::data::prepare::PrepareOptions::default();
+    let s = scenecast::data::prepare::prepare(&[csv], None, &prep, &opts).unwrap();
+    assert!(
+        s.sources[0].lane_changes > 0,
+        "no lane changes in 30 s of sublane traffic"
+    );
+    let rows: usize = s.simp_rows.values().flat_map(|m| m.values()).sum();
+    assert!(rows > 1000, "{rows} SIMP rows");
+    assert!(prep.join("cvae/yield/train/cond.npy").exists());
+}
