@@ -162,7 +162,13 @@ impl OnnxModel {
             .output_outlets()
             .map_err(err)?
             .iter()
-            .map(|o| model.node(o.node).name.clone())
+            // Outputs are named by their ONNX tensor names (the outlet labels), not their nodes.
+            .map(|o| {
+                model
+                    .outlet_label(*o)
+                    .map(str::to_string)
+                    .unwrap_or_else(|| model.node(o.node).name.clone())
+            })
             .collect();
         if out_names.first().map(|s| s.as_str()) != Some(output) {
             return Err(Error::Model(format!(

@@ -7,6 +7,7 @@
 //! simp/{train,test}/area.npy      [n] int64 simp/{train,test}/y.npy    [n, 2] (y_s, y_t)
 //! simp/{train,test}/event.npy     [n] int64 (event index in summary order)
 //! cvae/<model>/{train,test}/cond.npy [n, C]   cvae/<model>/{train,test}/action.npy [n, 4]
+//! cvae/<model>/{train,test}/event.npy [n] int64
 //! ```
 //! The split puts every vehicle — and so every event — on one side: a vehicle goes to test when
 //! a hash of (source, vehicle id) falls under the test fraction. With `ids_global` the source is
@@ -221,6 +222,14 @@ pub fn lane_changes_by_lane_id(tracks: &[ngsim::Track]) -> usize {
         .sum()
 }
 
+/// CVAE arrays of one motion model: conditions, actions, event ids (row-major, flat).
+#[derive(Default, Clone)]
+struct CvaeArrays {
+    cond: Vec<f32>,
+    action: Vec<f32>,
+    event: Vec<i64>,
+}
+
 #[derive(Default)]
 struct Split {
     features: Vec<f32>,
@@ -228,7 +237,7 @@ struct Split {
     area: Vec<i64>,
     y: Vec<f32>,
     event: Vec<i64>,
-    cvae: BTreeMap<MotionModel, (Vec<f32>, Vec<f32>)>,
+    cvae: BTreeMap<MotionModel, CvaeArrays>,
 }
 
 /// Runs `prepare` over `inputs` (trajectory files; road files beside them unless `road` is
@@ -288,8 +297,9 @@ pub fn prepare(
             }
             for c in &cvae {
                 let e = sp.cvae.entry(c.model).or_default();
-                e.0.extend_from_slice(&c.cond);
-                e.1.extend_from_slice(&c.action);
+                e.cond.extend_from_slice(&c.cond);
+                e.action.extend_from_slice(&c.action);
+                e.event.push(id);
             }
             infos.push(EventInfo {
                 source: src.clone(),
@@ -346,12 +356,17 @@ pub fn prepare(
         simp_rows.insert(name.to_string(), per_area);
         let mut per_model = BTreeMap::new();
         for m in MotionModel::ALL {
-            let (cond, action) = sp.cvae.get(&m).cloned().unwrap_or_default();
+            let CvaeArrays {
+                cond,
+                action,
+                event,
+            } = sp.cvae.get(&m).cloned().unwrap_or_default();
             let c = features::condition_len(m);
             let rows = action.len() / 4;
             let d = out.join("cvae").join(m.name()).join(name);
             write_npy(&d.join("cond.npy"), &[rows, c], &cond)?;
             write_npy(&d.join("action.npy"), &[rows, 4], &action)?;
+            write_npy(&d.join("event.npy"), &[rows], &event)?;
             for v in cond.iter().chain(&action) {
                 hasher.update(v.to_le_bytes());
             }

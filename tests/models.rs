@@ -1,0 +1,76 @@
+//! The bundled `models/` load, match this build's feature schema, and — when trained —
+//! reproduce the golden input/output pairs PyTorch computed, to 1e-4, through tract.
+
+use scenecast::areas::MotionModel;
+use scenecast::models::ModelSet;
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+
+fn rows(v: &Value) -> Vec<Vec<f32>> {
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|r| {
+            r.as_array()
+                .unwrap()
+                .iter()
+                .map(|x| x.as_f64().unwrap() as f32)
+                .collect()
+        })
+        .collect()
+}
+
+/// Checks every golden pair listed in the manifest of `dir`; returns how many models were checked.
+pub fn check_golden(dir: &Path) -> usize {
+    let set = ModelSet::load(dir).unwrap();
+    let Some(golden) = set.manifest.extra.get("golden").and_then(|g| g.as_object()) else {
+        assert!(
+            !set.manifest.trained,
+            "a trained model directory must ship golden pairs"
+        );
+        return 0;
+    };
+    let mut checked = 0;
+    for (name, file) in golden {
+        let g: Value = serde_json::from_str(
+            &std::fs::read_to_string(dir.join(file.as_str().unwrap())).unwrap(),
+        )
+        .unwrap();
+        let want = rows(&g["output"]);
+        let got: Vec<f32> = if name == "simp" {
+            let x = rows(&g["inputs"]["features"]);
+            let feats: Vec<[f32; scenecast::features::N_SIMP_FEATURES]> =
+                x.iter().map(|r| r.as_slice().try_into().unwrap()).collect();
+            set.simp.run_raw(&feats).unwrap()
+        } else {
+            let m = MotionModel::ALL
+                .into_iter()
+                .find(|m| m.name() == name)
+                .unwrap();
+            let cond: Vec<f32> = rows(&g["inputs"]["cond"]).concat();
+            let z: Vec<f32> = rows(&g["inputs"]["z"]).concat();
+            let mut s = set.decoder(m).unwrap().session().unwrap();
+            s.decode(want.len(), &cond, &z).unwrap()
+        };
+        let want: Vec<f32> = want.concat();
+        assert_eq!(got.len(), want.len(), "{name}");
+        for (i, (a, b)) in got.iter().zip(&want).enumerate() {
+            assert!(
+                (a - b).abs() <= 1e-4 * (1.0 + b.abs()),
+                "{name}[{i}]: tract {a} vs torch {b}"
+            );
+        }
+        checked += 1;
+    }
+    checked
+}
+
+#[test]
+fn bundled_models_load_and_match_their_golden_pairs() {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models");
+    let set = ModelSet::load(&dir).unwrap();
+    let n = check_golden(&dir);
+    if set.manifest.trained {
+        assert_eq!(n, 5, "SIMP and four decoders");
+    }
+}

@@ -1,0 +1,31 @@
+"""Loading what `scenecast prepare` wrote (see src/data/prepare.rs for the layout)."""
+import json
+import os
+
+import numpy as np
+
+MODELS = ["yield", "pass", "keep", "pass_notime"]
+
+
+def summary(root):
+    with open(os.path.join(root, "summary.json")) as f:
+        return json.load(f)
+
+
+def simp(root, split):
+    d = os.path.join(root, "simp", split)
+    return {k: np.load(os.path.join(d, f"{k}.npy")) for k in ["features", "mask", "area", "y", "event"]}
+
+
+def cvae(root, model, split):
+    d = os.path.join(root, "cvae", model, split)
+    return {k: np.load(os.path.join(d, f"{k}.npy")) for k in ["cond", "action", "event"]}
+
+
+def by_event_split(event, fraction, seed):
+    """Validation rows: whole events, chosen by a seeded permutation of event ids."""
+    ids = np.unique(event)
+    rng = np.random.default_rng(seed)
+    val_ids = set(rng.permutation(ids)[: max(1, int(round(len(ids) * fraction)))].tolist()) if len(ids) > 1 else set()
+    val = np.array([e in val_ids for e in event], dtype=bool)
+    return ~val, val

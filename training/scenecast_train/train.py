@@ -1,0 +1,264 @@
+"""Train SIMP and the CVAE motion models from a prepared dataset, export ONNX to a model dir.
+
+    python3 -m scenecast_train.train --data data/prepared --out models
+
+(run from `training/`, or with `training/` on PYTHONPATH). Seeds are fixed; every epoch logs
+train and validation loss; training stops early when validation stops improving.
+"""
+import argparse
+import datetime
+import json
+import math
+import os
+import time
+
+import numpy as np
+import torch
+
+from . import data
+from .models import N_AREAS, RAW, Cvae, DecoderExport, Simp, SimpExport, cvae_loss, simp_loss
+
+LATENT = 3
+
+
+def log(msg):
+    print(msg, flush=True)
+
+
+def stats(x):
+    mean = x.mean(axis=0) if len(x) else np.zeros(x.shape[1])
+    std = x.std(axis=0) if len(x) else np.ones(x.shape[1])
+    return mean.astype(np.float32), np.where(std < 1e-6, 1.0, std).astype(np.float32)
+
+
+def batches(n, size, rng):
+    idx = rng.permutation(n)
+    for i in range(0, n, size):
+        yield idx[i:i + size]
+
+
+def fit(name, step_fn, eval_fn, params, n_train, args, rng):
+    """Adam with early stopping on the validation loss; returns the best state and history."""
+    opt = torch.optim.Adam(params(), lr=args.lr)
+    best, best_state, bad, history = math.inf, None, 0, []
+    steps = 0
+    for epoch in range(1, args.max_epochs + 1):
+        t0 = time.time()
+        total, count = 0.0, 0
+        for b in batches(n_train, args.batch, rng):
+            opt.zero_grad()
+            loss = step_fn(b)
+            loss.backward()
+            opt.step()
+            total += float(loss.detach()) * len(b)
+            count += len(b)
+            steps += 1
+            if args.max_steps and steps >= args.max_steps:
+                break
+        val = eval_fn()
+        history.append({"epoch": epoch, "train": total / max(count, 1), "val": val})
+        log(f"[{name}] epoch {epoch:3d}  train {total / max(count, 1):8.4f}  val {val:8.4f}  ({time.time() - t0:.1f} s)")
+        if val < best - 1e-4:
+            best, bad = val, 0
+            best_state = {k: v.detach().clone() for k, v in params.__self__.state_dict().items()}
+        else:
+            bad += 1
+            if bad >= args.patience:
+                log(f"[{name}] early stop at epoch {epoch} (best val {best:.4f})")
+                break
+        if args.max_steps and steps >= args.max_steps:
+            break
+    if best_state is not None:
+        params.__self__.load_state_dict(best_state)
+    return history
+
+
+def t(x, dtype=torch.float32):
+    return torch.as_tensor(x, dtype=dtype)
+
+
+def train_simp(root, args, rng):
+    tr, te = data.simp(root, "train"), data.simp(root, "test")
+    fit_rows, val_rows = data.by_event_split(tr["event"], 0.1, args.seed)
+    x_mean, x_std = stats(tr["features"][fit_rows])
+    y_mean, y_std = stats(tr["y"][fit_rows])
+    norm = lambda d: (t((d["features"] - x_mean) / x_std), t(d["mask"]), t(d["area"], torch.long), t((d["y"] - y_mean) / y_std))
+    X, Mk, A, Y = norm(tr)
+    model = Simp(X.shape[1], args.components)
+    fi, vi = np.flatnonzero(fit_rows), np.flatnonzero(val_rows)
+    # W1, W2: put the two terms on the same order of magnitude at initialisation (paper).
+    with torch.no_grad():
+        probe = fi[: min(len(fi), 4096)]
+        _, nll0, ce0 = simp_loss(model(X[probe]), Mk[probe], A[probe], Y[probe], args.components, 1.0, 1.0)
+    w1 = 1.0
+    w2 = float(max(abs(nll0.mean()), 0.1) / max(ce0.mean(), 1e-3))
+    log(f"[simp] {len(fi)} fit rows, {len(vi)} validation rows; W1 = {w1}, W2 = {w2:.3f}")
+
+    def step(b):
+        model.train()
+        rows = fi[b]
+        loss, _, _ = simp_loss(model(X[rows]), Mk[rows], A[rows], Y[rows], args.components, w1, w2)
+        return loss.mean()
+
+    def evaluate():
+        if len(vi) == 0:
+            return 0.0
+        model.eval()
+        with torch.no_grad():
+            loss, _, _ = simp_loss(model(X[vi]), Mk[vi], A[vi], Y[vi], args.components, w1, w2)
+        return float(loss.mean())
+
+    history = fit("simp", step, evaluate, model.parameters, len(fi), args, rng)
+    model.eval()
+    export = SimpExport(model, x_mean, x_std, y_mean, y_std).eval()
+    metrics = {name: simp_metrics(export, d, args.components) for name, d in [("test", te)] if len(d["area"])}
+    return export, {"history": history, "w1": w1, "w2": w2, "held_out": metrics}, te
+
+
+def simp_metrics(export, d, m):
+    """Area accuracy, NLL of (y_s, y_t) under the true area's GMM (raw units), TTLC mean error."""
+    with torch.no_grad():
+        out = export(t(d["features"]))
+    mask, area, y = t(d["mask"]), t(d["area"], torch.long), t(d["y"])
+    logits = out[:, :N_AREAS].masked_fill(mask < 0.5, -1e9)
+    acc = float((logits.argmax(1) == area).float().mean())
+    _, nll, ce = simp_loss(out, mask, area, y, m, 1.0, 1.0)
+    g = out[:, N_AREAS:].view(-1, N_AREAS, m, RAW)[torch.arange(len(area)), area]
+    alpha = torch.softmax(g[..., 0], -1)
+    ttlc = (alpha * g[..., 2]).sum(-1)
+    lc = area != 4
+    err = (ttlc - y[:, 1]).abs()
+    return {
+        "rows": len(area),
+        "area_accuracy": acc,
+        "nll": float(nll.mean()),
+        "cross_entropy": float(ce.mean()),
+        "ttlc_mae_s": float(err[lc].mean()) if lc.any() else None,
+        "ttlc_rmse_s": float(err[lc].pow(2).mean().sqrt()) if lc.any() else None,
+    }
+
+
+def train_cvae(root, name, args, rng):
+    tr, te = data.cvae(root, name, "train"), data.cvae(root, name, "test")
+    fit_rows, val_rows = data.by_event_split(tr["event"], 0.1, args.seed)
+    c_mean, c_std = stats(tr["cond"][fit_rows])
+    a_mean, a_std = stats(tr["action"][fit_rows])
+    C, Act = t((tr["cond"] - c_mean) / c_std), t((tr["action"] - a_mean) / a_std)
+    model = Cvae(C.shape[1], latent=LATENT)
+    fi, vi = np.flatnonzero(fit_rows), np.flatnonzero(val_rows)
+    log(f"[{name}] {len(fi)} fit rows, {len(vi)} validation rows")
+
+    def step(b):
+        model.train()
+        rows = fi[b]
+        recon, mu, logvar = model(C[rows], Act[rows])
+        loss, _, _ = cvae_loss(recon, Act[rows], mu, logvar)
+        return loss.mean()
+
+    def evaluate():
+        if len(vi) == 0:
+            return 0.0
+        model.eval()
+        with torch.no_grad():
+            recon, mu, logvar = model(C[vi], Act[vi])
+            return float(cvae_loss(recon, Act[vi], mu, logvar)[0].mean())
+
+    history = fit(name, step, evaluate, model.parameters, len(fi), args, rng)
+    model.eval()
+    export = DecoderExport(model, c_mean, c_std, a_mean, a_std).eval()
+    metrics = {}
+    if len(te["action"]):
+        with torch.no_grad():
+            Ct, At = t((te["cond"] - c_mean) / c_std), t((te["action"] - a_mean) / a_std)
+            recon, _, _ = model(Ct, At)
+            raw = recon * t(a_std) + t(a_mean)
+            prior = export(t(te["cond"]), torch.randn(len(Ct), LATENT, generator=torch.Generator().manual_seed(args.seed)))
+        truth = t(te["action"])
+        metrics = {
+            "rows": len(truth),
+            "reconstruction_rmse": ((raw - truth) ** 2).mean(0).sqrt().tolist(),
+            "prior_sample_rmse": ((prior - truth) ** 2).mean(0).sqrt().tolist(),
+            "action_std": truth.std(0).tolist(),
+            "columns": ["dx_pred", "dv_pred", "dx_ref", "dv_ref"],
+        }
+    return export, {"history": history, "held_out": metrics}, te
+
+
+def export_onnx(module, args_, path, inputs, output):
+    axes = {n: {0: "N"} for n in inputs + [output]}
+    torch.onnx.export(module, args_, path, input_names=inputs, output_names=[output], dynamic_axes=axes,
+                      opset_version=17, dynamo=False)
+
+
+def golden(module, args_, names, output):
+    with torch.no_grad():
+        out = module(*args_)
+    return {"inputs": {n: a.tolist() for n, a in zip(names, args_)}, "output": out.tolist()}
+
+
+def main():
+    ap = argparse.ArgumentParser(description="Train SIMP and the CVAE motion models; export ONNX.")
+    ap.add_argument("--data", required=True, help="directory written by `scenecast prepare`")
+    ap.add_argument("--out", required=True, help="model directory to write (manifest.json + ONNX)")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--components", type=int, default=3)
+    ap.add_argument("--batch", type=int, default=512)
+    ap.add_argument("--lr", type=float, default=1e-3)
+    ap.add_argument("--max-epochs", type=int, default=12)
+    ap.add_argument("--patience", type=int, default=3)
+    ap.add_argument("--max-steps", type=int, default=0, help="stop each model after this many steps (tests)")
+    ap.add_argument("--threads", type=int, default=2)
+    args = ap.parse_args()
+    torch.manual_seed(args.seed)
+    torch.set_num_threads(args.threads)
+    rng = np.random.default_rng(args.seed)
+    summary = data.summary(args.data)
+    os.makedirs(os.path.join(args.out, "golden"), exist_ok=True)
+    t0 = time.time()
+
+    simp, simp_info, simp_te = train_simp(args.data, args, rng)
+    export_onnx(simp, (torch.zeros(2, len(summary["feature_names"])),), os.path.join(args.out, "simp.onnx"), ["features"], "simp_out")
+    feats = simp_te["features"][:8] if len(simp_te["area"]) >= 8 else data.simp(args.data, "train")["features"][:8]
+    gold = {"simp": golden(simp, (t(feats),), ["features"], "simp_out")}
+    decoders, training = {}, {"simp": simp_info}
+    for name in data.MODELS:
+        dec, info, te = train_cvae(args.data, name, args, rng)
+        n_cond = len(summary["condition_names"][name])
+        file = f"{name}_decoder.onnx"
+        export_onnx(dec, (torch.zeros(2, n_cond), torch.zeros(2, LATENT)), os.path.join(args.out, file), ["cond", "z"], "action")
+        cond = te["cond"][:8] if len(te["cond"]) >= 8 else data.cvae(args.data, name, "train")["cond"][:8]
+        z = torch.randn(len(cond), LATENT, generator=torch.Generator().manual_seed(args.seed))
+        gold[name] = golden(dec, (t(cond), z), ["cond", "z"], "action")
+        decoders[name] = {"file": file, "cond_input": "cond", "z_input": "z", "output": "action",
+                          "condition_names": summary["condition_names"][name], "latent_dim": LATENT}
+        training[name] = info
+    for name, g in gold.items():
+        with open(os.path.join(args.out, "golden", f"{name}.json"), "w") as f:
+            json.dump(g, f)
+    manifest = {
+        "schema_version": summary["schema_version"],
+        "model_version": f"trained-{datetime.date.today().isoformat()}-{summary['data_sha256'][:8]}-s{args.seed}",
+        "trained": True,
+        "feature_names": summary["feature_names"],
+        "simp": {"file": "simp.onnx", "input": "features", "output": "simp_out", "n_areas": N_AREAS,
+                 "n_components": args.components},
+        "decoders": decoders,
+        "golden": {name: f"golden/{name}.json" for name in gold},
+        "training": {
+            "data": {"sha256": summary["data_sha256"], "sources": summary["sources"], "simp_rows": summary["simp_rows"],
+                     "cvae_rows": summary["cvae_rows"], "split": summary["split"]},
+            "seed": args.seed,
+            "hyperparameters": {k: v for k, v in vars(args).items() if k not in ("data", "out")},
+            "versions": {"torch": torch.__version__, "numpy": np.__version__},
+            "seconds": round(time.time() - t0, 1),
+            "models": training,
+        },
+    }
+    with open(os.path.join(args.out, "manifest.json"), "w") as f:
+        json.dump(manifest, f, indent=1)
+    log(f"wrote {args.out} in {time.time() - t0:.0f} s")
+    log(json.dumps({k: v.get("held_out") for k, v in training.items()}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
