@@ -37,12 +37,12 @@ def batches(n, size, rng):
         yield idx[i:i + size]
 
 
-def fit(name, step_fn, eval_fn, params, n_train, args, rng):
+def fit(name, step_fn, eval_fn, params, n_train, args, rng, max_epochs):
     """Adam with early stopping on the validation loss; returns the best state and history."""
     opt = torch.optim.Adam(params(), lr=args.lr)
     best, best_state, bad, history = math.inf, None, 0, []
     steps = 0
-    for epoch in range(1, args.max_epochs + 1):
+    for epoch in range(1, max_epochs + 1):
         t0 = time.time()
         total, count = 0.0, 0
         for b in batches(n_train, args.batch, rng):
@@ -108,7 +108,7 @@ def train_simp(root, args, rng):
             loss, _, _ = simp_loss(model(X[vi]), Mk[vi], A[vi], Y[vi], args.components, w1, w2)
         return float(loss.mean())
 
-    history = fit("simp", step, evaluate, model.parameters, len(fi), args, rng)
+    history = fit("simp", step, evaluate, model.parameters, len(fi), args, rng, args.max_epochs)
     model.eval()
     export = SimpExport(model, x_mean, x_std, y_mean, y_std).eval()
     metrics = {name: simp_metrics(export, d, args.components) for name, d in [("test", te)] if len(d["area"])}
@@ -163,7 +163,7 @@ def train_cvae(root, name, args, rng):
             recon, mu, logvar = model(C[vi], Act[vi])
             return float(cvae_loss(recon, Act[vi], mu, logvar)[0].mean())
 
-    history = fit(name, step, evaluate, model.parameters, len(fi), args, rng)
+    history = fit(name, step, evaluate, model.parameters, len(fi), args, rng, args.cvae_epochs)
     model.eval()
     export = DecoderExport(model, c_mean, c_std, a_mean, a_std).eval()
     metrics = {}
@@ -204,7 +204,8 @@ def main():
     ap.add_argument("--components", type=int, default=3)
     ap.add_argument("--batch", type=int, default=512)
     ap.add_argument("--lr", type=float, default=1e-3)
-    ap.add_argument("--max-epochs", type=int, default=12)
+    ap.add_argument("--max-epochs", type=int, default=15, help="SIMP epochs at most")
+    ap.add_argument("--cvae-epochs", type=int, default=80, help="epochs at most per CVAE (they are cheap)")
     ap.add_argument("--patience", type=int, default=3)
     ap.add_argument("--max-steps", type=int, default=0, help="stop each model after this many steps (tests)")
     ap.add_argument("--threads", type=int, default=2)
