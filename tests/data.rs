@@ -1,64 +1,12 @@
 //! The data path on fixtures made here: a synthetic NGSIM file with known lane changes goes
 //! through `prepare`; the events, labels, arrays and split are checked.
 
-use scenecast::data::ngsim::{self, FT, Record, Track};
+mod common;
+
+use common::{fixture_track as vehicle, write_fixture};
+use scenecast::data::ngsim::Track;
 use scenecast::data::prepare::{PrepareOptions, prepare};
 use std::path::Path;
-
-const LANE: f64 = 3.6;
-
-/// A vehicle at constant speed in `lane`, optionally changing to `to` with a cosine lateral
-/// profile of 4 s centred on `t_cross` seconds.
-fn vehicle(
-    id: u64,
-    lane: u32,
-    y0: f64,
-    v: f64,
-    frames: std::ops::Range<i64>,
-    change: Option<(u32, f64)>,
-) -> Track {
-    let rows = frames
-        .map(|f| {
-            let t = f as f64 * 0.1;
-            let centre = |l: u32| (l as f64 - 0.5) * LANE;
-            let x = match change {
-                Some((to, tc)) => {
-                    let u = ((t - (tc - 2.0)) / 4.0).clamp(0.0, 1.0);
-                    centre(lane)
-                        + (centre(to) - centre(lane))
-                            * 0.5
-                            * (1.0 - (std::f64::consts::PI * u).cos())
-                }
-                None => centre(lane),
-            };
-            Record {
-                vehicle: id,
-                frame: f,
-                x,
-                y: y0 + v * t,
-                length: 4.6,
-                width: 1.9,
-                class: 2,
-                speed: v,
-                acceleration: 0.0,
-                lane: lane as i64,
-            }
-        })
-        .collect();
-    Track { vehicle: id, rows }
-}
-
-fn write_fixture(dir: &Path, name: &str, tracks: &[Track]) -> std::path::PathBuf {
-    let csv = dir.join(format!("{name}.csv"));
-    std::fs::write(&csv, ngsim::write_csv(tracks)).unwrap();
-    let markings: Vec<f64> = (0..=3).map(|k| k as f64 * LANE / FT).collect();
-    std::fs::write(
-        dir.join(format!("{name}.road.json")),
-        serde_json::json!({"lane_markings_ft": markings}).to_string(),
-    )
-    .unwrap();
-    csv
-}
 
 fn read_npy_shape(path: &Path) -> Vec<usize> {
     let b = std::fs::read(path).unwrap();

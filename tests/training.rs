@@ -7,37 +7,9 @@ mod common;
 #[allow(dead_code)]
 mod models_check;
 
-use scenecast::data::ngsim::{self, FT, Record, Track};
+use common::{fixture_track, write_fixture};
+use scenecast::data::ngsim::Track;
 use std::process::Command;
-
-fn track(id: u64, lane: u32, y0: f64, v: f64, change: Option<(u32, f64)>) -> Track {
-    let rows = (0..120)
-        .map(|f| {
-            let t = f as f64 * 0.1;
-            let c = |l: u32| (l as f64 - 0.5) * 3.6;
-            let x = match change {
-                Some((to, tc)) => {
-                    let u = ((t - tc + 2.0) / 4.0).clamp(0.0, 1.0);
-                    c(lane) + (c(to) - c(lane)) * 0.5 * (1.0 - (std::f64::consts::PI * u).cos())
-                }
-                None => c(lane),
-            };
-            Record {
-                vehicle: id,
-                frame: f,
-                x,
-                y: y0 + v * t,
-                length: 4.6,
-                width: 1.9,
-                class: 2,
-                speed: v,
-                acceleration: 0.0,
-                lane: lane as i64,
-            }
-        })
-        .collect();
-    Track { vehicle: id, rows }
-}
 
 #[test]
 fn prepare_train_export_and_serve() {
@@ -50,23 +22,17 @@ fn prepare_train_export_and_serve() {
                 1 if lane > 1 => Some((lane - 1, 7.0)),
                 _ => None,
             };
-            track(
+            fixture_track(
                 i,
                 lane,
                 10.0 + 12.0 * (i / 3) as f64,
                 15.0 + (i % 5) as f64,
+                0..120,
                 change,
             )
         })
         .collect();
-    let csv = dir.path().join("fx.csv");
-    std::fs::write(&csv, ngsim::write_csv(&tracks)).unwrap();
-    let marks: Vec<f64> = (0..=3).map(|k| k as f64 * 3.6 / FT).collect();
-    std::fs::write(
-        dir.path().join("fx.road.json"),
-        serde_json::json!({"lane_markings_ft": marks}).to_string(),
-    )
-    .unwrap();
+    let csv = write_fixture(dir.path(), "fx", &tracks);
     let prep = dir.path().join("prep");
     scenecast::data::prepare::prepare(&[csv], None, &prep, &Default::default()).unwrap();
     let out = dir.path().join("models");

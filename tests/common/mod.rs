@@ -171,3 +171,67 @@ pub fn strip_timing(mut v: Value) -> Value {
     }
     v
 }
+
+/// Lane width of the synthetic NGSIM fixtures (m).
+pub const FIXTURE_LANE: f64 = 3.6;
+
+/// A synthetic NGSIM track: constant speed in `lane`, optionally changing to `to` with a
+/// cosine lateral profile of 4 s centred on `t_cross` seconds (the centre crosses the marking
+/// at `t_cross`).
+pub fn fixture_track(
+    id: u64,
+    lane: u32,
+    y0: f64,
+    v: f64,
+    frames: std::ops::Range<i64>,
+    change: Option<(u32, f64)>,
+) -> scenecast::data::ngsim::Track {
+    let centre = |l: u32| (l as f64 - 0.5) * FIXTURE_LANE;
+    let rows = frames
+        .map(|f| {
+            let t = f as f64 * 0.1;
+            let x = match change {
+                Some((to, t_cross)) => {
+                    let u = ((t - (t_cross - 2.0)) / 4.0).clamp(0.0, 1.0);
+                    centre(lane)
+                        + (centre(to) - centre(lane))
+                            * 0.5
+                            * (1.0 - (std::f64::consts::PI * u).cos())
+                }
+                None => centre(lane),
+            };
+            scenecast::data::ngsim::Record {
+                vehicle: id,
+                frame: f,
+                x,
+                y: y0 + v * t,
+                length: 4.6,
+                width: 1.9,
+                class: 2,
+                speed: v,
+                acceleration: 0.0,
+                lane: lane as i64,
+            }
+        })
+        .collect();
+    scenecast::data::ngsim::Track { vehicle: id, rows }
+}
+
+/// Writes `<name>.csv` (NGSIM CSV) and `<name>.road.json` (three lanes) into `dir`.
+pub fn write_fixture(
+    dir: &std::path::Path,
+    name: &str,
+    tracks: &[scenecast::data::ngsim::Track],
+) -> PathBuf {
+    let csv = dir.join(format!("{name}.csv"));
+    std::fs::write(&csv, scenecast::data::ngsim::write_csv(tracks)).expect("write csv");
+    let markings: Vec<f64> = (0..=3)
+        .map(|k| k as f64 * FIXTURE_LANE / scenecast::data::ngsim::FT)
+        .collect();
+    std::fs::write(
+        dir.join(format!("{name}.road.json")),
+        json!({"lane_markings_ft": markings}).to_string(),
+    )
+    .expect("write road");
+    csv
+}
