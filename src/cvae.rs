@@ -56,27 +56,19 @@ impl Decoder {
         Ok(DecoderSession {
             decoder: self,
             state: self.model.state()?,
-            calls: 0,
         })
     }
 }
 
-/// One worker's handle on a decoder: owns a tract state and counts calls.
+/// One worker's handle on a decoder: owns a tract state.
 pub struct DecoderSession<'a> {
     decoder: &'a Decoder,
     state: TypedSimpleState,
-    calls: u64,
 }
 
 impl DecoderSession<'_> {
     /// Decodes `n` actions from `n` condition rows and `n` latent rows (row-major).
     pub fn decode(&mut self, n: usize, cond: &[f32], z: &[f32]) -> Result<Vec<f32>> {
-        self.calls += 1;
         self.decoder.model.run(&mut self.state, n, &[cond, z])
-    }
-
-    /// Decoder calls made through this session.
-    pub fn calls(&self) -> u64 {
-        self.calls
     }
 }

@@ -171,202 +171,186 @@ fn with(mutate: impl FnOnce(&mut Value)) -> Vec<u8> {
 #[tokio::test]
 async fn bad_input_gets_a_4xx_naming_the_field() {
     let s = TestServer::start_with(|a| a.max_body_bytes = 64 * 1024, true).await;
-    expect_error(&s, "{\"scene\": ", 400, "malformed_json", None).await;
-    expect_error(&s, "not json", 400, "malformed_json", None).await;
-    expect_error(
-        &s,
-        "{\"scene\": {\"road\": {\"lane_markings\": [0, NaN]}, \"vehicles\": []}}",
+    // (body, status, error kind, field named)
+    let mut cases: Vec<(reqwest::Body, u16, &str, Option<&str>)> = Vec::new();
+    cases.push((
+        reqwest::Body::from("{\"scene\": "),
         400,
         "malformed_json",
         None,
-    )
-    .await;
-    expect_error(
-        &s,
-        "{\"scene\": {\"road\": {\"lane_markings\": [0, 1e999]}, \"vehicles\": []}}",
+    ));
+    cases.push((reqwest::Body::from("not json"), 400, "malformed_json", None));
+    cases.push((
+        reqwest::Body::from(
+            "{\"scene\": {\"road\": {\"lane_markings\": [0, NaN]}, \"vehicles\": []}}",
+        ),
         400,
         "malformed_json",
         None,
-    )
-    .await;
-    expect_error(
-        &s,
-        with(|b| b["scene"]["vehicles"][0]["speed"] = json!("fast")),
+    ));
+    cases.push((
+        reqwest::Body::from(
+            "{\"scene\": {\"road\": {\"lane_markings\": [0, 1e999]}, \"vehicles\": []}}",
+        ),
+        400,
+        "malformed_json",
+        None,
+    ));
+    cases.push((
+        reqwest::Body::from(with(|b| b["scene"]["vehicles"][0]["speed"] = json!("fast"))),
         422,
         "invalid_field",
         Some("scene.vehicles[0].speed"),
-    )
-    .await;
-    expect_error(
-        &s,
-        with(|b| b["samples"] = json!(-3)),
+    ));
+    cases.push((
+        reqwest::Body::from(with(|b| b["samples"] = json!(-3))),
         422,
         "invalid_field",
         Some("samples"),
-    )
-    .await;
-    expect_error(
-        &s,
-        with(|b| b["colour"] = json!("red")),
+    ));
+    cases.push((
+        reqwest::Body::from(with(|b| b["colour"] = json!("red"))),
         422,
         "invalid_field",
         Some("colour"),
-    )
-    .await;
-    expect_error(
-        &s,
-        with(|b| {
+    ));
+    cases.push((
+        reqwest::Body::from(with(|b| {
             b.as_object_mut()
                 .unwrap()
                 .remove("scene")
                 .map(|_| ())
                 .unwrap()
-        }),
+        })),
         422,
         "invalid_field",
         Some("body"),
-    )
-    .await;
-    expect_error(
-        &s,
-        with(|b| b["targets"] = json!([42])),
+    ));
+    cases.push((
+        reqwest::Body::from(with(|b| b["targets"] = json!([42]))),
         422,
         "invalid_field",
         Some("targets[0]"),
-    )
-    .await;
-    expect_error(
-        &s,
-        with(|b| b["targets"] = json!([1, 1])),
+    ));
+    cases.push((
+        reqwest::Body::from(with(|b| b["targets"] = json!([1, 1]))),
         422,
         "invalid_field",
         Some("targets[1]"),
-    )
-    .await;
-    expect_error(
-        &s,
-        with(|b| b["targets"] = json!([])),
+    ));
+    cases.push((
+        reqwest::Body::from(with(|b| b["targets"] = json!([]))),
         422,
         "invalid_field",
         Some("targets"),
-    )
-    .await;
-    expect_error(
-        &s,
-        with(|b| b["scene"]["vehicles"][3]["id"] = json!(2)),
+    ));
+    cases.push((
+        reqwest::Body::from(with(|b| b["scene"]["vehicles"][3]["id"] = json!(2))),
         422,
         "invalid_field",
         Some("scene.vehicles[3].id"),
-    )
-    .await;
-    expect_error(
-        &s,
-        with(|b| b["scene"]["vehicles"][2]["x"] = json!(30.0)),
+    ));
+    cases.push((
+        reqwest::Body::from(with(|b| b["scene"]["vehicles"][2]["x"] = json!(30.0))),
         422,
         "invalid_field",
         Some("scene.vehicles[2].x"),
-    )
-    .await;
-    expect_error(
-        &s,
-        with(|b| b["scene"]["vehicles"][2]["speed"] = json!(-1.0)),
+    ));
+    cases.push((
+        reqwest::Body::from(with(|b| b["scene"]["vehicles"][2]["speed"] = json!(-1.0))),
         422,
         "invalid_field",
         Some("scene.vehicles[2].speed"),
-    )
-    .await;
-    expect_error(
-        &s,
-        with(|b| b["scene"]["vehicles"][2]["lane"] = json!(9)),
+    ));
+    cases.push((
+        reqwest::Body::from(with(|b| b["scene"]["vehicles"][2]["lane"] = json!(9))),
         422,
         "invalid_field",
         Some("scene.vehicles[2].lane"),
-    )
-    .await;
-    expect_error(
-        &s,
-        with(|b| b["scene"]["vehicles"] = json!([])),
+    ));
+    cases.push((
+        reqwest::Body::from(with(|b| b["scene"]["vehicles"] = json!([]))),
         422,
         "invalid_field",
         Some("scene.vehicles"),
-    )
-    .await;
-    expect_error(
-        &s,
-        with(|b| b["scene"]["road"]["lane_markings"] = json!([0.0, 3.6, 3.0])),
+    ));
+    cases.push((
+        reqwest::Body::from(with(|b| {
+            b["scene"]["road"]["lane_markings"] = json!([0.0, 3.6, 3.0])
+        })),
         422,
         "invalid_field",
         Some("scene.road.lane_markings[2]"),
-    )
-    .await;
-    expect_error(
-        &s,
-        with(|b| b["samples"] = json!(5000)),
+    ));
+    cases.push((
+        reqwest::Body::from(with(|b| b["samples"] = json!(5000))),
         422,
         "limit_exceeded",
         Some("samples"),
-    )
-    .await;
-    expect_error(
-        &s,
-        with(|b| b["samples"] = json!(0)),
+    ));
+    cases.push((
+        reqwest::Body::from(with(|b| b["samples"] = json!(0))),
         422,
         "limit_exceeded",
         Some("samples"),
-    )
-    .await;
-    expect_error(
-        &s,
-        with(|b| b["horizon"] = json!(60.0)),
+    ));
+    cases.push((
+        reqwest::Body::from(with(|b| b["horizon"] = json!(60.0))),
         422,
         "limit_exceeded",
         Some("horizon"),
-    )
-    .await;
-    expect_error(
-        &s,
-        with(|b| b["horizon"] = json!(0.0)),
+    ));
+    cases.push((
+        reqwest::Body::from(with(|b| b["horizon"] = json!(0.0))),
         422,
         "limit_exceeded",
         Some("horizon"),
-    )
-    .await;
-    expect_error(
-        &s,
-        with(|b| b["sampler"] = json!({"min_weight": 2.0})),
+    ));
+    cases.push((
+        reqwest::Body::from(with(|b| b["sampler"] = json!({"min_weight": 2.0}))),
         422,
         "invalid_field",
         Some("sampler.min_weight"),
-    )
-    .await;
-    expect_error(
-        &s,
-        with(|b| b["sampler"] = json!({"limits": {"max_decel": -1.0}})),
+    ));
+    cases.push((
+        reqwest::Body::from(with(|b| {
+            b["sampler"] = json!({"limits": {"max_decel": -1.0}})
+        })),
         422,
         "invalid_field",
         Some("sampler.limits.max_decel"),
-    )
-    .await;
-    expect_error(
-        &s,
-        with(|b| b["output"] = json!({"fields": ["colour"]})),
+    ));
+    cases.push((
+        reqwest::Body::from(with(|b| b["output"] = json!({"fields": ["colour"]}))),
         422,
         "invalid_field",
         Some("output.fields[0]"),
-    )
-    .await;
+    ));
     let many = serde_json::to_vec(&json!({"scene": big_scene(300), "samples": 1})).unwrap();
-    expect_error(&s, many, 422, "limit_exceeded", Some("scene.vehicles")).await;
+    cases.push((
+        reqwest::Body::from(many),
+        422,
+        "limit_exceeded",
+        Some("scene.vehicles"),
+    ));
     let targets: Vec<u64> = (100..140).collect();
     let too_many_targets =
         serde_json::to_vec(&json!({"scene": big_scene(40), "targets": targets, "samples": 1}))
             .unwrap();
-    expect_error(&s, too_many_targets, 422, "limit_exceeded", Some("targets")).await;
+    cases.push((
+        reqwest::Body::from(too_many_targets),
+        422,
+        "limit_exceeded",
+        Some("targets"),
+    ));
     let huge = format!(
         "{{\"scene\": {{\"road\": {{\"lane_markings\": [{}]}}}}}}",
         vec!["0.0"; 40_000].join(",")
     );
-    expect_error(&s, huge, 413, "payload_too_large", None).await;
+    cases.push((reqwest::Body::from(huge), 413, "payload_too_large", None));
+    for (body, status, kind, field) in cases {
+        expect_error(&s, body, status, kind, field).await;
+    }
     // The server is still healthy after all of that.
     let (status, _) = s.post(&request(json!([1]), 8, 1)).await;
     assert_eq!(status, 200);
