@@ -10,7 +10,8 @@
 //! cvae/<model>/{train,test}/event.npy [n] int64
 //! ```
 //! The split puts every vehicle — and so every event — on one side: a vehicle goes to test when
-//! a hash of (source, vehicle id) falls under the test fraction. With `ids_global` the source is
+//! a hash of (source file name, vehicle id) falls under the test fraction. The file name, not
+//! its path, so the same files give the same split wherever they are stored. With `ids_global` the source is
 //! left out of the key, for data sets whose windows share vehicle ids (the real US-101 windows).
 
 use crate::areas::{MotionModel, N_AREAS};
@@ -107,12 +108,13 @@ impl NpyElem for i64 {
     }
 }
 
-/// Which split a vehicle belongs to.
-pub fn is_test(source: &str, vehicle: u64, opts: &PrepareOptions) -> bool {
+/// Which split a vehicle of the file `source` belongs to.
+pub fn is_test(source: &Path, vehicle: u64, opts: &PrepareOptions) -> bool {
     let mut h = Sha256::new();
     h.update(opts.split_seed.to_le_bytes());
     if !opts.ids_global {
-        h.update(source.as_bytes());
+        let name = source.file_name().unwrap_or(source.as_os_str());
+        h.update(name.as_encoded_bytes());
     }
     h.update(vehicle.to_le_bytes());
     let d = h.finalize();
@@ -274,7 +276,7 @@ pub fn prepare(
             if ev.kind != EventKind::Keep {
                 lc += 1;
             }
-            let split = if is_test(&src, ev.vehicle, opts) {
+            let split = if is_test(input, ev.vehicle, opts) {
                 "test"
             } else {
                 "train"
@@ -391,7 +393,7 @@ pub fn prepare(
             .collect(),
         sources,
         split: serde_json::json!({
-            "rule": if opts.ids_global { "sha256(seed, vehicle id) < test_fraction" } else { "sha256(seed, source, vehicle id) < test_fraction" },
+            "rule": if opts.ids_global { "sha256(seed, vehicle id) < test_fraction" } else { "sha256(seed, source file name, vehicle id) < test_fraction" },
             "test_fraction": opts.test_fraction,
             "seed": opts.split_seed,
         }),
