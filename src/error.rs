@@ -65,6 +65,14 @@ pub enum Error {
         /// What is wrong.
         reason: String,
     },
+    /// A report plot could not be drawn.
+    #[error("plot {path}: {reason}")]
+    Plot {
+        /// The file being drawn.
+        path: String,
+        /// What the drawing backend said.
+        reason: String,
+    },
     /// File or stream I/O.
     #[error("{path}: {source}")]
     Io {
@@ -107,6 +115,7 @@ impl Error {
             Error::Inference(_) => "inference",
             Error::Data { .. } => "data",
             Error::Io { .. } => "io",
+            Error::Plot { .. } => "plot",
         }
     }
 

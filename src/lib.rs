@@ -13,6 +13,7 @@ pub mod areas;
 pub mod cvae;
 pub mod data;
 pub mod error;
+pub mod eval;
 pub mod features;
 pub mod gmm;
 pub mod kinematics;

@@ -132,6 +132,7 @@ impl Predictor {
                                 pred: plan.pred,
                                 n: plan.n[a],
                                 horizon_steps: req.horizon_steps,
+                                length: sampler::RolloutLength::UntilTtlc,
                                 seed: sampler::task_seed(req.seed, t, a),
                             }
                         })

@@ -111,6 +111,29 @@ pub struct Trajectory {
     pub pred: Vec<[f32; 3]>,
     /// The reference vehicle's (x, y, speed) per step.
     pub reference: Vec<[f32; 3]>,
+    /// Attempts at the whole trajectory (1 when it passed the first time).
+    pub attempts: u32,
+    /// Actions of this attempt that were redrawn as infeasible.
+    pub step_redraws: u32,
+}
+
+impl Trajectory {
+    /// Whether anything of this sample had to be redrawn or clamped.
+    pub fn redrawn(&self) -> bool {
+        self.attempts > 1 || self.step_redraws > 0
+    }
+}
+
+/// How long each roll-out runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum RolloutLength {
+    /// Algorithm 1 as served: min(T, horizon); the final state is checked at T.
+    #[default]
+    UntilTtlc,
+    /// The paper's evaluation protocol: the whole horizon whatever T is, the decoder's time
+    /// input floored at one step once T has passed; the final-state check applies at step T
+    /// when T falls within the horizon.
+    Horizon,
 }
 
 /// Samples of one area.
@@ -163,6 +186,11 @@ pub fn task_seed(seed: u64, target_index: usize, area_index: usize) -> u64 {
     z ^ (z >> 31)
 }
 
+/// Steps until T (at least one).
+fn ttlc_steps(ttlc: f64) -> usize {
+    ((ttlc / DT - 1e-9).ceil() as usize).max(1)
+}
+
 /// Everything the sampler needs for one area of one target.
 pub struct AreaTask<'a> {
     /// The area, with its reference and observed vehicles.
@@ -175,6 +203,8 @@ pub struct AreaTask<'a> {
     pub n: usize,
     /// Horizon in steps.
     pub horizon_steps: usize,
+    /// Roll-out length rule.
+    pub length: RolloutLength,
     /// Stream seed ([`task_seed`]).
     pub seed: u64,
 }
@@ -184,6 +214,8 @@ struct Rollout {
     ttlc: f64,
     steps: usize,
     reached: bool,
+    attempt: u32,
+    step_redraws: u32,
     state: JointState,
     overlapped: bool,
     pred: Vec<[f32; 3]>,
@@ -291,11 +323,16 @@ pub fn sample_group(
             let mut roll = Vec::with_capacity(run.pending.len());
             for _ in 0..run.pending.len() {
                 let ttlc = run.draw_ttlc(model, horizon, opts);
-                let steps = ((ttlc / DT).ceil() as usize).clamp(1, run.task.horizon_steps);
+                let steps = match run.task.length {
+                    RolloutLength::UntilTtlc => ttlc_steps(ttlc).min(run.task.horizon_steps),
+                    RolloutLength::Horizon => run.task.horizon_steps,
+                };
                 roll.push(Rollout {
                     ttlc,
                     steps,
                     reached: ttlc <= horizon + 1e-9,
+                    attempt: round + 1,
+                    step_redraws: 0,
                     state: JointState::new(&run.task.pred, &run.reference),
                     overlapped: false,
                     pred: Vec::with_capacity(steps),
@@ -340,7 +377,8 @@ pub fn sample_group(
                     model,
                     &r.state,
                     &observed,
-                    r.ttlc - t_now,
+                    // Past T (evaluation roll-outs only) the decoder keeps seeing one step left.
+                    if r.ttlc > t_now { r.ttlc - t_now } else { DT },
                     &mut cond[k * cl..(k + 1) * cl],
                 );
                 draw_z(&mut run.rng, &mut z[k * N_LATENT..(k + 1) * N_LATENT]);
@@ -372,8 +410,10 @@ pub fn sample_group(
                 let mut c2 = Vec::with_capacity(bad.len() * cl);
                 let mut z2 = vec![0f32; bad.len() * N_LATENT];
                 for (r, &k) in bad.iter().enumerate() {
-                    let run = &mut runs[rows[k].0];
+                    let (t, i) = rows[k];
+                    let run = &mut runs[t];
                     run.redraws.step += 1;
+                    run.roll[i].step_redraws += 1;
                     c2.extend_from_slice(&cond[k * cl..(k + 1) * cl]);
                     draw_z(&mut run.rng, &mut z2[r * N_LATENT..(r + 1) * N_LATENT]);
                 }
@@ -419,7 +459,9 @@ pub fn sample_group(
             let pending = std::mem::take(&mut run.pending);
             for (r, slot) in roll.into_iter().zip(pending) {
                 let fails_final = r.reached && {
-                    let ys = r.state.y_pred - r.state.y_ref;
+                    // The state at step T: the last one, unless the roll-out ran past T.
+                    let k = ttlc_steps(r.ttlc).min(r.pred.len()) - 1;
+                    let ys = (r.pred[k][1] - r.reference[k][1]) as f64;
                     run.task.gmm.conditional_s_given_t(r.ttlc).density(ys)
                         < opts.final_density_epsilon
                 };
@@ -461,6 +503,8 @@ pub fn sample_group(
                 reached: r.reached,
                 pred: r.pred,
                 reference: r.reference,
+                attempts: r.attempt,
+                step_redraws: r.step_redraws,
             })
             .collect();
         *slot = Some(AreaSamples { samples, redraws });
@@ -567,6 +611,8 @@ mod tests {
             reached: true,
             pred: xs.iter().map(|&(x, y)| [x, y, 0.0]).collect(),
             reference: vec![],
+            attempts: 1,
+            step_redraws: 0,
         };
         let s = summarise(&[t(&[(0.0, 0.0), (1.0, 2.0)]), t(&[(2.0, 2.0)])]);
         assert_eq!(s.n, vec![2, 1]);

@@ -162,9 +162,11 @@ impl IntoResponse for Error {
             Error::Overloaded(_) | Error::DeadlineExceeded(_) | Error::NotReady => {
                 StatusCode::SERVICE_UNAVAILABLE
             }
-            Error::Model(_) | Error::Inference(_) | Error::Data { .. } | Error::Io { .. } => {
-                StatusCode::INTERNAL_SERVER_ERROR
-            }
+            Error::Model(_)
+            | Error::Inference(_)
+            | Error::Data { .. }
+            | Error::Io { .. }
+            | Error::Plot { .. } => StatusCode::INTERNAL_SERVER_ERROR,
         };
         if status.is_server_error() && status != StatusCode::SERVICE_UNAVAILABLE {
             tracing::error!(error = %self, "request failed");

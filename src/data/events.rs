@@ -8,7 +8,7 @@
 //! "crossing" is the window's end. Areas, reference vehicles and features come from `areas` and
 //! `features`: the code the server runs.
 
-use crate::areas::{self, Agent, Area, MotionModel, N_AREAS, Neighbours};
+use crate::areas::{self, Agent, Area, InsertionArea, MotionModel, N_AREAS, Neighbours};
 use crate::data::ekf::{self, EkfParams, Smoothed};
 use crate::data::ngsim::Track;
 use crate::features::{self, JointState, N_SIMP_FEATURES, Observed};
@@ -252,71 +252,107 @@ pub struct EventRows {
     pub cvae: Vec<CvaeRow>,
 }
 
-/// Where a (real or virtual) reference is at `frame`, extrapolating a virtual one at constant speed.
-fn agent_at(traffic: &Traffic, a: &Agent, from: i64, frame: i64) -> Option<(f64, f64, f64)> {
+/// Where a (real or virtual) agent is at `frame` (x, y, speed), extrapolating a virtual one at constant speed.
+pub fn agent_at(traffic: &Traffic, a: &Agent, from: i64, frame: i64) -> Option<(f64, f64, f64)> {
     match a.id {
         Some(id) => traffic.state(id, frame).map(|s| (s.x, s.y, s.speed)),
         None => Some((a.x, a.y + a.speed * (frame - from) as f64 * DT, a.speed)),
     }
 }
 
+/// One prediction start of an event, labelled with the area P ends in: what training rows and
+/// the evaluation both start from.
+#[derive(Debug, Clone)]
+pub struct Labelled {
+    /// The scene at the start frame, as the server would receive it.
+    pub scene: Scene,
+    /// P at the start frame.
+    pub pred: Vehicle,
+    /// P's neighbours.
+    pub neighbours: Neighbours,
+    /// P's insertion areas.
+    pub areas: [InsertionArea; N_AREAS],
+    /// The area P ends in (the ground truth).
+    pub area: Area,
+    /// That area's reference vehicle (possibly virtual).
+    pub reference: Agent,
+    /// y_s: P's front relative to the reference's front at the event end (m).
+    pub y_s: f64,
+    /// y_t: time from the start frame to the event end (s).
+    pub y_t: f64,
+}
+
+/// Labels frame `f` of an event; `None` when the frame cannot be used (P or its reference
+/// missing, or the true area masked).
+pub fn label(traffic: &Traffic, ev: &Event, f: i64) -> Option<Labelled> {
+    let end_state = traffic.state(ev.vehicle, ev.end)?;
+    let scene = traffic.scene(f)?;
+    let p = scene.get(ev.vehicle)?.clone();
+    let n = Neighbours::find(&scene, &p);
+    let ia = areas::insertion_areas(&scene, &p, &n);
+    let area = match ev.kind {
+        EventKind::Keep => Area::Keep,
+        EventKind::LaneChangeLeft | EventKind::LaneChangeRight => {
+            let left = ev.kind == EventKind::LaneChangeLeft;
+            let (behind, ahead) = if left {
+                (Area::LeftBehind, Area::LeftAhead)
+            } else {
+                (Area::RightBehind, Area::RightAhead)
+            };
+            // The reference is the area pair's car2/car6 at this frame; P passes it if its front
+            // is ahead of the reference's at the crossing.
+            match ia[ahead.index()].reference {
+                Some(r) if !r.is_virtual() => {
+                    let (_, y_ref, _) = agent_at(traffic, &r, f, ev.end)?;
+                    if end_state.y > y_ref { ahead } else { behind }
+                }
+                Some(_) => ahead,
+                None => return None,
+            }
+        }
+    };
+    let ins = &ia[area.index()];
+    if !ins.exists {
+        return None;
+    }
+    let reference = ins.reference?;
+    let (_, y_ref_end, _) = agent_at(traffic, &reference, f, ev.end)?;
+    Some(Labelled {
+        y_s: end_state.y - y_ref_end,
+        y_t: (ev.end - f) as f64 * DT,
+        scene,
+        pred: p,
+        neighbours: n,
+        areas: ia,
+        area,
+        reference,
+    })
+}
+
 /// Builds the SIMP rows and CVAE transitions of an event.
 pub fn event_rows(traffic: &Traffic, ev: &Event) -> EventRows {
     let mut out = EventRows::default();
-    let Some(end_state) = traffic.state(ev.vehicle, ev.end) else {
-        return out;
-    };
     for f in ev.start..ev.end {
-        let Some(scene) = traffic.scene(f) else {
+        let Some(Labelled {
+            scene,
+            pred: p,
+            neighbours: n,
+            areas: ia,
+            area,
+            reference: r,
+            y_s,
+            y_t: t_rem,
+        }) = label(traffic, ev, f)
+        else {
             continue;
-        };
-        let Some(p) = scene.get(ev.vehicle) else {
-            continue;
-        };
-        let n = Neighbours::find(&scene, p);
-        let ia = areas::insertion_areas(&scene, p, &n);
-        let area = match ev.kind {
-            EventKind::Keep => Area::Keep,
-            EventKind::LaneChangeLeft | EventKind::LaneChangeRight => {
-                let left = ev.kind == EventKind::LaneChangeLeft;
-                let (behind, ahead) = if left {
-                    (Area::LeftBehind, Area::LeftAhead)
-                } else {
-                    (Area::RightBehind, Area::RightAhead)
-                };
-                // The reference is the area pair's car2/car6 at this frame; P passes it if its front
-                // is ahead of the reference's at the crossing.
-                match ia[ahead.index()].reference {
-                    Some(r) if !r.is_virtual() => match agent_at(traffic, &r, f, ev.end) {
-                        Some((_, y_ref, _)) => {
-                            if end_state.y > y_ref {
-                                ahead
-                            } else {
-                                behind
-                            }
-                        }
-                        None => continue,
-                    },
-                    Some(_) => ahead,
-                    None => continue,
-                }
-            }
         };
         let ins = &ia[area.index()];
-        if !ins.exists {
-            continue;
-        }
-        let Some(r) = ins.reference else { continue };
-        let Some((_, y_ref_end, _)) = agent_at(traffic, &r, f, ev.end) else {
-            continue;
-        };
         let mask: [bool; N_AREAS] = std::array::from_fn(|a| ia[a].exists);
-        let t_rem = (ev.end - f) as f64 * DT;
         out.simp.push(SimpRow {
-            features: features::simp_features(&scene.road, p, &n),
+            features: features::simp_features(&scene.road, &p, &n),
             mask,
             area: area.index(),
-            y_s: (end_state.y - y_ref_end) as f32,
+            y_s: y_s as f32,
             y_t: t_rem as f32,
         });
         // Transition to the next frame of P and the reference.
@@ -326,7 +362,7 @@ pub fn event_rows(traffic: &Traffic, ev: &Event) -> EventRows {
         ) else {
             continue;
         };
-        let s = JointState::new(&Agent::of(p), &r);
+        let s = JointState::new(&Agent::of(&p), &r);
         let observed = ins.observed.map(|o| {
             o.map(|o| Observed {
                 y: o.y,

@@ -1,0 +1,157 @@
+//! Baselines the learned models are compared with, on the same cases and steps.
+//!
+//! Each predicts a vehicle's lateral position and speed at steps 1..=n from its state at the
+//! prediction start. None of them samples, so their RMSE is over steps only.
+
+use serde::Serialize;
+
+/// Peak lateral speed of the lane-change baseline (m/s): the median peak lateral speed of the
+/// real US-101 lane changes (docs/calibration.md).
+pub const LANE_CHANGE_LATERAL_SPEED: f64 = 1.0;
+
+/// A baseline predictor.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Baseline {
+    /// Lateral and longitudinal speed held.
+    ConstantVelocity,
+    /// Lateral speed and longitudinal acceleration held (speed floored at 0).
+    ConstantAcceleration,
+    /// Constant speed; laterally a cubic from the current position and lateral speed that
+    /// reaches the crossed lane mark at the true crossing time with
+    /// [`LANE_CHANGE_LATERAL_SPEED`]; for a lane keep, the lateral position held.
+    LaneChange,
+}
+
+impl Baseline {
+    /// All baselines, in table order.
+    pub const ALL: [Baseline; 3] = [
+        Baseline::ConstantVelocity,
+        Baseline::ConstantAcceleration,
+        Baseline::LaneChange,
+    ];
+
+    /// Key in the JSON report.
+    pub fn key(self) -> &'static str {
+        match self {
+            Baseline::ConstantVelocity => "constant_velocity",
+            Baseline::ConstantAcceleration => "constant_acceleration",
+            Baseline::LaneChange => "lane_change",
+        }
+    }
+
+    /// Name in tables.
+    pub fn label(self) -> &'static str {
+        match self {
+            Baseline::ConstantVelocity => "constant velocity",
+            Baseline::ConstantAcceleration => "constant acceleration",
+            Baseline::LaneChange => "lane-change kinematic (true crossing time)",
+        }
+    }
+}
+
+/// A vehicle's state at the prediction start.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Start {
+    /// Lateral position (m).
+    pub x: f64,
+    /// Lateral speed (m/s).
+    pub lateral_velocity: f64,
+    /// Longitudinal speed (m/s).
+    pub speed: f64,
+    /// Longitudinal acceleration (m/s^2).
+    pub acceleration: f64,
+}
+
+/// Where and when a lane change crosses its mark, for [`Baseline::LaneChange`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Crossing {
+    /// Lateral position of the mark (m).
+    pub mark: f64,
+    /// Time from the start to the crossing (s).
+    pub time: f64,
+}
+
+/// (lateral position, speed) at steps 1..=n of length `dt`.
+pub fn predict(
+    b: Baseline,
+    s: &Start,
+    crossing: Option<Crossing>,
+    n: usize,
+    dt: f64,
+) -> Vec<[f64; 2]> {
+    (1..=n)
+        .map(|k| {
+            let t = k as f64 * dt;
+            match b {
+                Baseline::ConstantVelocity => [s.x + s.lateral_velocity * t, s.speed],
+                Baseline::ConstantAcceleration => [
+                    s.x + s.lateral_velocity * t,
+                    (s.speed + s.acceleration * t).max(0.0),
+                ],
+                Baseline::LaneChange => match crossing {
+                    None => [s.x, s.speed],
+                    Some(c) => [lateral_cubic(s, &c, t), s.speed],
+                },
+            }
+        })
+        .collect()
+}
+
+/// Cubic Hermite from (x, lateral speed) at 0 to (mark, +-LANE_CHANGE_LATERAL_SPEED) at the
+/// crossing time; past it, straight on at that speed.
+fn lateral_cubic(s: &Start, c: &Crossing, t: f64) -> f64 {
+    let v1 = LANE_CHANGE_LATERAL_SPEED * (c.mark - s.x).signum();
+    let h = c.time.max(1e-6);
+    if t >= h {
+        return c.mark + v1 * (t - h);
+    }
+    let u = t / h;
+    let (h00, h10, h01, h11) = (
+        2.0 * u.powi(3) - 3.0 * u * u + 1.0,
+        u.powi(3) - 2.0 * u * u + u,
+        -2.0 * u.powi(3) + 3.0 * u * u,
+        u.powi(3) - u * u,
+    );
+    h00 * s.x + h10 * h * s.lateral_velocity + h01 * c.mark + h11 * h * v1
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const S: Start = Start {
+        x: 2.0,
+        lateral_velocity: 0.5,
+        speed: 10.0,
+        acceleration: -4.0,
+    };
+
+    #[test]
+    fn constant_velocity_and_acceleration_by_hand() {
+        let cv = predict(Baseline::ConstantVelocity, &S, None, 3, 1.0);
+        assert_eq!(cv, vec![[2.5, 10.0], [3.0, 10.0], [3.5, 10.0]]);
+        let ca = predict(Baseline::ConstantAcceleration, &S, None, 3, 1.0);
+        // Speed 10 - 4t, floored at 0 after 2.5 s.
+        assert_eq!(ca, vec![[2.5, 6.0], [3.0, 2.0], [3.5, 0.0]]);
+    }
+
+    #[test]
+    fn lane_change_meets_the_mark_at_the_crossing() {
+        let c = Crossing {
+            mark: 3.7,
+            time: 2.0,
+        };
+        let p = predict(Baseline::LaneChange, &S, Some(c), 20, 0.1);
+        assert!((p[19][0] - 3.7).abs() < 1e-12);
+        // Starts with the current lateral speed: first step ~ x + v dt.
+        assert!((p[0][0] - (2.0 + 0.5 * 0.1)).abs() < 0.01);
+        // Ends with the baseline's lateral speed: the last step's slope.
+        let slope = (p[19][0] - p[18][0]) / 0.1;
+        assert!((slope - LANE_CHANGE_LATERAL_SPEED).abs() < 0.05);
+        assert!(p.iter().all(|q| q[1] == 10.0));
+        // A lane keep holds the lateral position.
+        let k = predict(Baseline::LaneChange, &S, None, 2, 0.1);
+        assert_eq!(k, vec![[2.0, 10.0], [2.0, 10.0]]);
+    }
+}

@@ -1,0 +1,1091 @@
+//! `scenecast eval`: held-out events in, the paper's Table I and more out.
+//!
+//! Protocol (paper Section IV-A): for every held-out lane change and every horizon h in
+//! [`HORIZONS`] the prediction starts h before the crossing; for a lane keep, 4 s before the
+//! window's end. The service's own sampler (`sampler::sample_group`) draws N samples from the
+//! ground-truth motion model only — the area P really ends in, with that area's reference
+//! vehicle — over the whole horizon ([`RolloutLength::Horizon`]), T drawn from SIMP's TTLC
+//! distribution of that area (the pass-without-time row uses the ablation decoder, which
+//! ignores T). Each sample is compared step by step with the smoothed real trajectory; the RMSE
+//! pools squared errors over cases, samples and steps. Baselines run on the same cases.
+//!
+//! Beyond the paper: minADE/minFDE over the first K samples and a miss rate, the NLL of the
+//! truth under a per-step Gaussian fitted to the samples, the share of samples that needed a
+//! redraw, and for SIMP over every held-out frame: area accuracy, Brier score, a reliability
+//! table of w_a and the TTLC error against the time before the crossing.
+
+pub mod baselines;
+pub mod metrics;
+pub mod plots;
+pub mod report;
+
+use crate::api::{OutputOptions, ValidRequest};
+use crate::areas::{Agent, Area, MotionModel, N_AREAS};
+use crate::data::ekf::EkfParams;
+use crate::data::events::{self, Event, EventKind, Labelled, Traffic};
+use crate::data::{ngsim, road};
+use crate::error::{Error, Result};
+use crate::features::{self, N_SIMP_FEATURES};
+use crate::models::ModelSet;
+use crate::predictor::Predictor;
+use crate::sampler::{self, AreaSamples, AreaTask, DT, RolloutLength, SamplerOptions};
+use crate::simp::SimpOutput;
+use baselines::{Baseline, Crossing, Start};
+use metrics::{BinnedError, Calibration, SquaredError};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::sync::Arc;
+use std::time::Instant;
+
+/// Prediction horizons of Table I (s).
+pub const HORIZONS: [f64; 6] = [4.0, 3.0, 2.0, 1.5, 1.0, 0.5];
+
+/// Rows of Table I.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Row {
+    /// Lane keep, following the leader.
+    Keep,
+    /// Lane change behind the reference.
+    Yield,
+    /// Lane change ahead of the reference.
+    Pass,
+    /// Pass, with the decoder that does not see the TTLC.
+    PassNoTime,
+}
+
+impl Row {
+    /// Table order.
+    pub const ALL: [Row; 4] = [Row::Keep, Row::Yield, Row::Pass, Row::PassNoTime];
+
+    /// Name in tables.
+    pub fn label(self) -> &'static str {
+        match self {
+            Row::Keep => "Keep",
+            Row::Yield => "Yield",
+            Row::Pass => "Pass",
+            Row::PassNoTime => "Pass (w/o time)",
+        }
+    }
+
+    /// The decoder it samples from.
+    pub fn model(self) -> MotionModel {
+        match self {
+            Row::Keep => MotionModel::Keep,
+            Row::Yield => MotionModel::Yield,
+            Row::Pass => MotionModel::Pass,
+            Row::PassNoTime => MotionModel::PassNoTime,
+        }
+    }
+
+    /// The paper's Table I: (lateral pred, lateral ref, speed pred, speed ref) per horizon of
+    /// [`HORIZONS`]; keep has only the 4 s column.
+    pub fn paper(self, horizon: usize) -> Option<[f64; 4]> {
+        let t: [[f64; 6]; 4] = match self {
+            Row::Keep => [[0.30; 6], [0.28; 6], [1.11; 6], [1.07; 6]],
+            Row::Yield => [
+                [0.51, 0.48, 0.39, 0.21, 0.14, 0.08],
+                [0.42, 0.36, 0.25, 0.18, 0.11, 0.07],
+                [1.24, 1.19, 0.91, 0.79, 0.70, 0.31],
+                [1.25, 1.05, 0.72, 0.67, 0.33, 0.22],
+            ],
+            Row::Pass => [
+                [0.43, 0.41, 0.37, 0.21, 0.19, 0.07],
+                [0.41, 0.33, 0.22, 0.14, 0.04, 0.02],
+                [1.23, 1.08, 0.89, 0.74, 0.50, 0.25],
+                [1.34, 1.01, 0.74, 0.58, 0.49, 0.20],
+            ],
+            Row::PassNoTime => [
+                [1.10, 0.77, 0.67, 0.51, 0.28, 0.12],
+                [0.34, 0.30, 0.29, 0.18, 0.07, 0.03],
+                [2.59, 2.25, 1.97, 1.41, 0.90, 0.79],
+                [2.17, 2.06, 1.32, 1.08, 0.64, 0.43],
+            ],
+        };
+        if self == Row::Keep && horizon > 0 {
+            return None;
+        }
+        Some(std::array::from_fn(|q| t[q][horizon]))
+    }
+}
+
+/// Which events of the prepared data to evaluate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum SplitFilter {
+    /// The held-out split.
+    Test,
+    /// The training split.
+    Train,
+    /// Every event (data the models never saw, such as the real windows).
+    All,
+}
+
+/// Settings of an evaluation run.
+#[derive(Debug, Clone)]
+pub struct EvalOptions {
+    /// Events evaluated.
+    pub split: SplitFilter,
+    /// Samples per case (N_s of the ground-truth model).
+    pub samples: usize,
+    /// K of minADE/minFDE (the first K samples).
+    pub k: usize,
+    /// A case is a miss when its minFDE exceeds this (m).
+    pub miss_threshold_m: f64,
+    /// Added to the diagonal of the per-step Gaussian of the NLL (m^2).
+    pub nll_regularisation: f64,
+    /// Seed of every random stream.
+    pub seed: u64,
+    /// Sampler options (the served defaults unless changed).
+    pub sampler: SamplerOptions,
+    /// Lane-change events drawn like the paper's Fig. 3.
+    pub plot_events: usize,
+    /// Title of the report.
+    pub title: String,
+}
+
+impl Default for EvalOptions {
+    fn default() -> Self {
+        EvalOptions {
+            split: SplitFilter::Test,
+            samples: 64,
+            k: 10,
+            miss_threshold_m: 2.0,
+            nll_regularisation: 0.01,
+            seed: 1,
+            sampler: SamplerOptions::default(),
+            plot_events: 3,
+            title: "evaluation".into(),
+        }
+    }
+}
+
+#[derive(Debug, Deserialize)]
+struct PreparedSummary {
+    schema_version: u32,
+    data_sha256: String,
+    sources: Vec<SourceRef>,
+    events: Vec<EventRef>,
+}
+
+#[derive(Debug, Deserialize)]
+struct SourceRef {
+    path: String,
+    sha256: String,
+    road_sha256: String,
+}
+
+#[derive(Debug, Deserialize)]
+struct EventRef {
+    source: String,
+    kind: String,
+    vehicle: u64,
+    start: i64,
+    end: i64,
+    split: String,
+}
+
+/// One row of Table I and the extra sample metrics, for one model and horizon.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct ModelCell {
+    /// Cases (event starts).
+    pub cases: u64,
+    /// Cases whose reference is a real vehicle seen over the whole horizon (ref columns).
+    pub cases_with_reference: u64,
+    /// Lateral position of P (m).
+    pub lateral_pred: SquaredError,
+    /// Lateral position of the reference (m).
+    pub lateral_ref: SquaredError,
+    /// Longitudinal speed of P (m/s).
+    pub speed_pred: SquaredError,
+    /// Longitudinal speed of the reference (m/s).
+    pub speed_ref: SquaredError,
+    /// Sum over cases of minADE_K of P's position (m).
+    pub min_ade_sum: f64,
+    /// Sum over cases of minFDE_K (m).
+    pub min_fde_sum: f64,
+    /// Cases with minFDE_K above the miss threshold.
+    pub misses: u64,
+    /// Sum over cases of the per-step mean Gaussian NLL of P's position (nats).
+    pub nll_sum: f64,
+    /// Samples drawn.
+    pub samples: u64,
+    /// Samples that needed any redraw (an action or the whole trajectory).
+    pub redrawn: u64,
+    /// Redraw counters summed over cases.
+    pub redraws: sampler::Redraws,
+}
+
+impl ModelCell {
+    fn merge(&mut self, o: &ModelCell) {
+        self.cases += o.cases;
+        self.cases_with_reference += o.cases_with_reference;
+        self.lateral_pred.merge(&o.lateral_pred);
+        self.lateral_ref.merge(&o.lateral_ref);
+        self.speed_pred.merge(&o.speed_pred);
+        self.speed_ref.merge(&o.speed_ref);
+        self.min_ade_sum += o.min_ade_sum;
+        self.min_fde_sum += o.min_fde_sum;
+        self.misses += o.misses;
+        self.nll_sum += o.nll_sum;
+        self.samples += o.samples;
+        self.redrawn += o.redrawn;
+        self.redraws.add(&o.redraws);
+    }
+
+    /// The four RMSEs (lateral pred, lateral ref, speed pred, speed ref).
+    pub fn rmse(&self) -> [Option<f64>; 4] {
+        [
+            self.lateral_pred.rmse(),
+            self.lateral_ref.rmse(),
+            self.speed_pred.rmse(),
+            self.speed_ref.rmse(),
+        ]
+    }
+
+    /// Mean over cases of a per-case sum.
+    pub fn per_case(&self, sum: f64) -> Option<f64> {
+        (self.cases > 0).then(|| sum / self.cases as f64)
+    }
+}
+
+/// Squared errors of one baseline on one group of cases.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct BaselineCell {
+    /// Cases.
+    pub cases: u64,
+    /// Lateral position of P.
+    pub lateral_pred: SquaredError,
+    /// Lateral position of the reference.
+    pub lateral_ref: SquaredError,
+    /// Speed of P.
+    pub speed_pred: SquaredError,
+    /// Speed of the reference.
+    pub speed_ref: SquaredError,
+}
+
+impl BaselineCell {
+    fn merge(&mut self, o: &BaselineCell) {
+        self.cases += o.cases;
+        self.lateral_pred.merge(&o.lateral_pred);
+        self.lateral_ref.merge(&o.lateral_ref);
+        self.speed_pred.merge(&o.speed_pred);
+        self.speed_ref.merge(&o.speed_ref);
+    }
+
+    /// The four RMSEs, in [`ModelCell::rmse`] order.
+    pub fn rmse(&self) -> [Option<f64>; 4] {
+        [
+            self.lateral_pred.rmse(),
+            self.lateral_ref.rmse(),
+            self.speed_pred.rmse(),
+            self.speed_ref.rmse(),
+        ]
+    }
+}
+
+/// The upper module on every held-out frame.
+#[derive(Debug, Clone, Serialize)]
+pub struct SimpMetrics {
+    /// Frames (SIMP rows).
+    pub rows: u64,
+    /// Rows per true area (1..=5).
+    pub rows_per_area: [u64; N_AREAS],
+    /// Share of rows whose largest weight is the true area.
+    pub accuracy: f64,
+    /// Mean multi-class Brier score of w.
+    pub brier: f64,
+    /// Accuracy of always answering keep.
+    pub keep_accuracy: f64,
+    /// Brier score of always answering keep with weight 1.
+    pub keep_brier: f64,
+    /// Accuracy of the training split's area frequencies (masked, renormalised), if known.
+    pub prior_accuracy: Option<f64>,
+    /// Brier score of those frequencies.
+    pub prior_brier: Option<f64>,
+    /// Confusion counts [true area][argmax area].
+    pub confusion: [[u64; N_AREAS]; N_AREAS],
+    /// Reliability of w_a over every (row, existing area).
+    pub calibration: Calibration,
+    /// Expected calibration error of that table.
+    pub ece: f64,
+    /// TTLC error (mean of the true area's TTLC marginal minus the truth, s) of lane-change rows,
+    /// binned by the true time before the crossing.
+    pub ttlc_error: BinnedError,
+    /// Per true area: rows whose real outcome would pass the sampler's final-state check
+    /// (p(y_s | y_t) of the true area at the true (y_s, y_t) >= epsilon).
+    pub truth_passes_final_check: [u64; N_AREAS],
+    /// The epsilon of that check (1/m).
+    pub final_density_epsilon: f64,
+}
+
+/// One drawn scene for the Fig. 3-like plots.
+#[derive(Debug, Clone)]
+pub struct ScenePlot {
+    /// Panel title.
+    pub title: String,
+    /// Lane markings (lateral, m).
+    pub markings: Vec<f64>,
+    /// Vehicles at the frame: (x, y front, length, width, role).
+    pub vehicles: Vec<(f64, f64, f64, f64, Role)>,
+    /// Sampled trajectories, in response order.
+    pub samples: Vec<PlottedSample>,
+    /// Weights per area (1..=5).
+    pub weights: [f64; N_AREAS],
+    /// P's real trajectory over the horizon.
+    pub truth_pred: Vec<(f64, f64)>,
+    /// The true area's reference, if real.
+    pub truth_ref: Vec<(f64, f64)>,
+}
+
+/// One sample of a scene plot.
+#[derive(Debug, Clone)]
+pub struct PlottedSample {
+    /// Area number (1..=5).
+    pub area: u8,
+    /// P's (x, y) points.
+    pub pred: Vec<(f64, f64)>,
+    /// The reference's (x, y) points.
+    pub reference: Vec<(f64, f64)>,
+}
+
+/// Role of a vehicle in a scene plot.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Role {
+    /// The predicted vehicle.
+    Pred,
+    /// The true area's reference.
+    Reference,
+    /// Anyone else.
+    Other,
+}
+
+/// Everything an evaluation produced.
+#[derive(Debug, Clone, Serialize)]
+pub struct Report {
+    /// Title.
+    pub title: String,
+    /// Prepared directory evaluated.
+    pub prepared: String,
+    /// Its data hash.
+    pub data_sha256: String,
+    /// Whether the models were trained on exactly this prepared data (so `test` is held out).
+    pub trained_on_this_data: bool,
+    /// Events evaluated.
+    pub split: SplitFilter,
+    /// Model version.
+    pub model_version: String,
+    /// Events per kind.
+    pub events: BTreeMap<String, u64>,
+    /// Samples per case.
+    pub samples: usize,
+    /// K of minADE/minFDE.
+    pub k: usize,
+    /// Miss threshold (m).
+    pub miss_threshold_m: f64,
+    /// NLL regularisation (m^2).
+    pub nll_regularisation: f64,
+    /// Seed.
+    pub seed: u64,
+    /// Horizons (s).
+    pub horizons: Vec<f64>,
+    /// Per (row, horizon index).
+    pub models: BTreeMap<String, Vec<Option<ModelCell>>>,
+    /// Per (baseline, event row: keep, yield, pass, lane_changes) and horizon index.
+    pub baselines: BTreeMap<String, BTreeMap<String, Vec<Option<BaselineCell>>>>,
+    /// Upper module.
+    pub simp: SimpMetrics,
+    /// Wall time of the run (s).
+    pub seconds: f64,
+    /// Scenes to draw (not in the JSON).
+    #[serde(skip)]
+    pub scenes: Vec<(String, Vec<ScenePlot>)>,
+}
+
+/// Key of a row in the report maps.
+pub fn row_key(r: Row) -> &'static str {
+    match r {
+        Row::Keep => "keep",
+        Row::Yield => "yield",
+        Row::Pass => "pass",
+        Row::PassNoTime => "pass_notime",
+    }
+}
+
+/// A sampled (case index, row) and its scores.
+type Scored = ((usize, Row), ModelCell);
+
+/// One prediction start.
+struct Case {
+    row: Row,
+    horizon: usize,
+    steps: usize,
+    lab: Labelled,
+    /// P's (x, y, speed) at steps 1..=steps.
+    truth_pred: Vec<[f64; 3]>,
+    /// The reference's, when it is a real vehicle seen at every step.
+    truth_ref: Option<Vec<[f64; 3]>>,
+}
+
+/// A SIMP row for the upper-module metrics.
+struct SimpRow {
+    features: [f32; N_SIMP_FEATURES],
+    mask: [bool; N_AREAS],
+    area: usize,
+    y_s: f64,
+    y_t: f64,
+    lane_change: bool,
+}
+
+fn io_err(path: &Path, e: std::io::Error) -> Error {
+    Error::Io {
+        path: path.display().to_string(),
+        source: e,
+    }
+}
+
+fn sha256_file(path: &Path) -> Result<String> {
+    let bytes = std::fs::read(path).map_err(|e| io_err(path, e))?;
+    Ok(Sha256::digest(&bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect())
+}
+
+fn bad_data(path: &str, reason: String) -> Error {
+    Error::Data {
+        path: path.into(),
+        line: 0,
+        column: "-".into(),
+        reason,
+    }
+}
+
+/// Future states of a track at frames f+1..=f+n, or `None` if any is missing.
+fn future(traffic: &Traffic, a: &Agent, f: i64, n: usize) -> Option<Vec<[f64; 3]>> {
+    (1..=n as i64)
+        .map(|k| events::agent_at(traffic, a, f, f + k).map(|(x, y, v)| [x, y, v]))
+        .collect()
+}
+
+/// Runs the evaluation of the prepared data in `prepared` with `models`.
+pub fn evaluate(prepared: &Path, models: Arc<ModelSet>, opts: &EvalOptions) -> Result<Report> {
+    let started = Instant::now();
+    let summary_path = prepared.join("summary.json");
+    let text = std::fs::read_to_string(&summary_path).map_err(|e| io_err(&summary_path, e))?;
+    let summary: PreparedSummary = serde_json::from_str(&text)
+        .map_err(|e| bad_data(&summary_path.display().to_string(), e.to_string()))?;
+    if summary.schema_version != features::SCHEMA_VERSION {
+        return Err(bad_data(
+            &summary_path.display().to_string(),
+            format!(
+                "prepared with feature schema {}, this build uses {}",
+                summary.schema_version,
+                features::SCHEMA_VERSION
+            ),
+        ));
+    }
+    let trained_sha = models
+        .manifest
+        .extra
+        .get("training")
+        .and_then(|t| t.pointer("/data/sha256"))
+        .and_then(|v| v.as_str())
+        .map(str::to_string);
+    let trained_on_this_data = trained_sha.as_deref() == Some(summary.data_sha256.as_str());
+    if opts.split == SplitFilter::Train && !trained_on_this_data {
+        tracing::warn!("evaluating a train split the models were not trained on");
+    }
+
+    // Every source, re-read and smoothed as `prepare` did, checked against its hash.
+    let mut traffics: BTreeMap<String, Traffic> = BTreeMap::new();
+    for s in &summary.sources {
+        let path = Path::new(&s.path);
+        let road_path = road::beside(path);
+        if sha256_file(path)? != s.sha256 || sha256_file(&road_path)? != s.road_sha256 {
+            return Err(bad_data(
+                &s.path,
+                "file differs from the one `prepare` read (SHA-256 mismatch)".into(),
+            ));
+        }
+        let tracks = ngsim::read(path)?;
+        let traffic = Traffic::new(road::read(&road_path)?, &tracks, &EkfParams::default());
+        traffics.insert(s.path.clone(), traffic);
+    }
+
+    let selected: Vec<(&EventRef, Event)> = summary
+        .events
+        .iter()
+        .filter(|e| match opts.split {
+            SplitFilter::Test => e.split == "test",
+            SplitFilter::Train => e.split == "train",
+            SplitFilter::All => true,
+        })
+        .filter_map(|e| {
+            let kind = match e.kind.as_str() {
+                "lane_change_left" => EventKind::LaneChangeLeft,
+                "lane_change_right" => EventKind::LaneChangeRight,
+                "keep" => EventKind::Keep,
+                _ => return None,
+            };
+            Some((
+                e,
+                Event {
+                    kind,
+                    vehicle: e.vehicle,
+                    start: e.start,
+                    end: e.end,
+                },
+            ))
+        })
+        .collect();
+    let mut event_counts: BTreeMap<String, u64> = BTreeMap::new();
+    for (e, _) in &selected {
+        *event_counts.entry(e.kind.clone()).or_default() += 1;
+    }
+
+    // Label every frame (SIMP rows) and every horizon start (cases), in parallel over events.
+    let labelled: Vec<(Vec<SimpRow>, Vec<Case>)> = selected
+        .par_iter()
+        .map(|(e, ev)| {
+            let traffic = &traffics[&e.source];
+            let lane_change = ev.kind != EventKind::Keep;
+            let mut rows = Vec::new();
+            for f in ev.start..ev.end {
+                if let Some(l) = events::label(traffic, ev, f) {
+                    rows.push(SimpRow {
+                        features: features::simp_features(&l.scene.road, &l.pred, &l.neighbours),
+                        mask: std::array::from_fn(|a| l.areas[a].exists),
+                        area: l.area.index(),
+                        y_s: l.y_s,
+                        y_t: l.y_t,
+                        lane_change,
+                    });
+                }
+            }
+            let mut cases = Vec::new();
+            let horizons: &[f64] = if lane_change {
+                &HORIZONS
+            } else {
+                &HORIZONS[..1]
+            };
+            for (hi, h) in horizons.iter().enumerate() {
+                let steps = (h / DT).round() as usize;
+                let f = ev.end - steps as i64;
+                if f < ev.start {
+                    continue;
+                }
+                let Some(lab) = events::label(traffic, ev, f) else {
+                    continue;
+                };
+                let Some(truth_pred) = future(traffic, &Agent::of(&lab.pred), f, steps) else {
+                    continue;
+                };
+                let truth_ref = if lab.reference.is_virtual() {
+                    None
+                } else {
+                    future(traffic, &lab.reference, f, steps)
+                };
+                let row = match lab.area.model() {
+                    MotionModel::Yield => Row::Yield,
+                    MotionModel::Pass | MotionModel::PassNoTime => Row::Pass,
+                    MotionModel::Keep => Row::Keep,
+                };
+                cases.push(Case {
+                    row,
+                    horizon: hi,
+                    steps,
+                    lab,
+                    truth_pred,
+                    truth_ref,
+                });
+            }
+            (rows, cases)
+        })
+        .collect();
+    let mut simp_rows = Vec::new();
+    let mut cases = Vec::new();
+    let mut case_event = Vec::new();
+    for (ei, (r, c)) in labelled.into_iter().enumerate() {
+        simp_rows.extend(r);
+        case_event.extend(std::iter::repeat_n(ei, c.len()));
+        cases.extend(c);
+    }
+    tracing::info!(
+        events = selected.len(),
+        simp_rows = simp_rows.len(),
+        cases = cases.len(),
+        "labelled"
+    );
+
+    let prior = training_prior(&models);
+    let simp = simp_metrics(
+        &models,
+        &simp_rows,
+        prior.as_ref(),
+        opts.sampler.final_density_epsilon,
+    )?;
+
+    // SIMP at every case start, then one sampling task per (case, row).
+    let feats: Vec<[f32; N_SIMP_FEATURES]> = cases
+        .iter()
+        .map(|c| features::simp_features(&c.lab.scene.road, &c.lab.pred, &c.lab.neighbours))
+        .collect();
+    let masks: Vec<[bool; N_AREAS]> = cases
+        .iter()
+        .map(|c| std::array::from_fn(|a| c.lab.areas[a].exists))
+        .collect();
+    let simp_out = predict_chunked(&models, &feats, &masks)?;
+    let mut tasks: Vec<(usize, Row)> = Vec::new();
+    for (i, c) in cases.iter().enumerate() {
+        tasks.push((i, c.row));
+        if c.row == Row::Pass && models.decoders.contains_key(&MotionModel::PassNoTime) {
+            tasks.push((i, Row::PassNoTime));
+        }
+    }
+    tasks.sort_by_key(|&(i, r)| (r, i));
+    let per_group = (256 / opts.samples.max(1)).max(1);
+    let mut groups: Vec<Vec<(usize, Row)>> = Vec::new();
+    for &(i, r) in &tasks {
+        match groups.last_mut() {
+            Some(g) if g[0].1 == r && g.len() < per_group => g.push((i, r)),
+            _ => groups.push(vec![(i, r)]),
+        }
+    }
+    let sampled: Vec<Result<Vec<Scored>>> = groups
+        .par_iter()
+        .map(|g| {
+            let decoder = models.decoder(g[0].1.model())?;
+            let area_tasks: Vec<AreaTask> = g
+                .iter()
+                .map(|&(i, r)| {
+                    let c = &cases[i];
+                    let a = c.lab.area.index();
+                    AreaTask {
+                        area: &c.lab.areas[a],
+                        gmm: &simp_out[i].gmms[a],
+                        pred: Agent::of(&c.lab.pred),
+                        n: opts.samples,
+                        horizon_steps: c.steps,
+                        length: RolloutLength::Horizon,
+                        seed: sampler::task_seed(opts.seed, i, r as usize),
+                    }
+                })
+                .collect();
+            let out = sampler::sample_group(&area_tasks, decoder, &opts.sampler)?;
+            Ok(g.iter()
+                .zip(out)
+                .map(|(&(i, r), s)| ((i, r), score_case(&cases[i], &s, opts)))
+                .collect())
+        })
+        .collect();
+    let mut model_cells: BTreeMap<(Row, usize), ModelCell> = BTreeMap::new();
+    for g in sampled {
+        for ((i, r), cell) in g? {
+            model_cells
+                .entry((r, cases[i].horizon))
+                .or_default()
+                .merge(&cell);
+        }
+    }
+    let mut baseline_cells: BTreeMap<(Baseline, &'static str, usize), BaselineCell> =
+        BTreeMap::new();
+    for c in &cases {
+        for b in Baseline::ALL {
+            let cell = score_baseline(c, b);
+            baseline_cells
+                .entry((b, row_key(c.row), c.horizon))
+                .or_default()
+                .merge(&cell);
+            if c.row != Row::Keep {
+                baseline_cells
+                    .entry((b, "lane_changes", c.horizon))
+                    .or_default()
+                    .merge(&cell);
+            }
+        }
+    }
+
+    let mut models_out: BTreeMap<String, Vec<Option<ModelCell>>> = BTreeMap::new();
+    for r in Row::ALL {
+        models_out.insert(
+            row_key(r).into(),
+            (0..HORIZONS.len())
+                .map(|h| model_cells.get(&(r, h)).cloned())
+                .collect(),
+        );
+    }
+    let mut baselines_out: BTreeMap<String, BTreeMap<String, Vec<Option<BaselineCell>>>> =
+        BTreeMap::new();
+    for b in Baseline::ALL {
+        let key = b.key().to_string();
+        let per: BTreeMap<String, Vec<Option<BaselineCell>>> =
+            ["keep", "yield", "pass", "lane_changes"]
+                .iter()
+                .map(|g| {
+                    (
+                        g.to_string(),
+                        (0..HORIZONS.len())
+                            .map(|h| baseline_cells.get(&(b, *g, h)).copied())
+                            .collect(),
+                    )
+                })
+                .collect();
+        baselines_out.insert(key, per);
+    }
+
+    let scenes = scene_plots(&models, &cases, &case_event, opts)?;
+    Ok(Report {
+        title: opts.title.clone(),
+        prepared: prepared.display().to_string(),
+        data_sha256: summary.data_sha256,
+        trained_on_this_data,
+        split: opts.split,
+        model_version: models.manifest.model_version.clone(),
+        events: event_counts,
+        samples: opts.samples,
+        k: opts.k,
+        miss_threshold_m: opts.miss_threshold_m,
+        nll_regularisation: opts.nll_regularisation,
+        seed: opts.seed,
+        horizons: HORIZONS.to_vec(),
+        models: models_out,
+        baselines: baselines_out,
+        simp,
+        seconds: started.elapsed().as_secs_f64(),
+        scenes,
+    })
+}
+
+/// SIMP over many rows, in batches.
+fn predict_chunked(
+    models: &ModelSet,
+    feats: &[[f32; N_SIMP_FEATURES]],
+    masks: &[[bool; N_AREAS]],
+) -> Result<Vec<SimpOutput>> {
+    let chunks: Vec<Result<Vec<SimpOutput>>> = feats
+        .par_chunks(2048)
+        .zip(masks.par_chunks(2048))
+        .map(|(f, m)| models.simp.predict(f, m))
+        .collect();
+    let mut out = Vec::with_capacity(feats.len());
+    for c in chunks {
+        out.extend(c?);
+    }
+    Ok(out)
+}
+
+/// Area frequencies of the training split the models were trained on, from their manifest.
+fn training_prior(models: &ModelSet) -> Option<[f64; N_AREAS]> {
+    let rows = models
+        .manifest
+        .extra
+        .get("training")?
+        .pointer("/data/simp_rows/train")?;
+    let counts: [f64; N_AREAS] = std::array::from_fn(|a| {
+        rows.get((a + 1).to_string())
+            .and_then(|v| v.as_f64())
+            .unwrap_or(0.0)
+    });
+    (counts.iter().sum::<f64>() > 0.0).then_some(counts)
+}
+
+/// Weights renormalised over the areas that exist.
+fn masked(w: &[f64; N_AREAS], mask: &[bool; N_AREAS]) -> [f64; N_AREAS] {
+    let total: f64 = (0..N_AREAS).filter(|&a| mask[a]).map(|a| w[a]).sum();
+    std::array::from_fn(|a| {
+        if mask[a] && total > 0.0 {
+            w[a] / total
+        } else {
+            0.0
+        }
+    })
+}
+
+fn simp_metrics(
+    models: &ModelSet,
+    rows: &[SimpRow],
+    prior: Option<&[f64; N_AREAS]>,
+    epsilon: f64,
+) -> Result<SimpMetrics> {
+    let feats: Vec<_> = rows.iter().map(|r| r.features).collect();
+    let masks: Vec<_> = rows.iter().map(|r| r.mask).collect();
+    let outs = predict_chunked(models, &feats, &masks)?;
+    let n = rows.len().max(1) as f64;
+    let keep = Area::Keep.index();
+    let mut m = SimpMetrics {
+        rows: rows.len() as u64,
+        rows_per_area: [0; N_AREAS],
+        accuracy: 0.0,
+        brier: 0.0,
+        keep_accuracy: 0.0,
+        keep_brier: 0.0,
+        prior_accuracy: prior.map(|_| 0.0),
+        prior_brier: prior.map(|_| 0.0),
+        confusion: [[0; N_AREAS]; N_AREAS],
+        calibration: Calibration::new(10),
+        ece: 0.0,
+        ttlc_error: BinnedError::new(vec![0.0, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0]),
+        truth_passes_final_check: [0; N_AREAS],
+        final_density_epsilon: epsilon,
+    };
+    let one_keep: [f64; N_AREAS] = std::array::from_fn(|a| (a == keep) as u8 as f64);
+    for (r, o) in rows.iter().zip(&outs) {
+        m.rows_per_area[r.area] += 1;
+        let best = metrics::argmax(&o.weights);
+        m.confusion[r.area][best] += 1;
+        m.accuracy += (best == r.area) as u8 as f64 / n;
+        m.brier += metrics::brier(&o.weights, r.area) / n;
+        m.keep_accuracy += (r.area == keep) as u8 as f64 / n;
+        m.keep_brier += metrics::brier(&one_keep, r.area) / n;
+        if let (Some(p), Some(acc), Some(br)) =
+            (prior, m.prior_accuracy.as_mut(), m.prior_brier.as_mut())
+        {
+            let w = masked(p, &r.mask);
+            *acc += (metrics::argmax(&w) == r.area) as u8 as f64 / n;
+            *br += metrics::brier(&w, r.area) / n;
+        }
+        for a in (0..N_AREAS).filter(|&a| r.mask[a]) {
+            m.calibration.add(o.weights[a], a == r.area);
+        }
+        let truth_density = o.gmms[r.area].conditional_s_given_t(r.y_t).density(r.y_s);
+        m.truth_passes_final_check[r.area] += (truth_density >= epsilon) as u64;
+        if r.lane_change {
+            let t = o.gmms[r.area].marginal_t().mean();
+            m.ttlc_error.add(r.y_t, t - r.y_t);
+        }
+    }
+    m.ece = m.calibration.ece();
+    Ok(m)
+}
+
+/// Table I errors and the extra metrics of one case's samples.
+fn score_case(c: &Case, s: &AreaSamples, opts: &EvalOptions) -> ModelCell {
+    let mut cell = ModelCell {
+        cases: 1,
+        cases_with_reference: c.truth_ref.is_some() as u64,
+        samples: s.samples.len() as u64,
+        redrawn: s.samples.iter().filter(|t| t.redrawn()).count() as u64,
+        redraws: s.redraws,
+        ..Default::default()
+    };
+    for t in &s.samples {
+        for (k, p) in t.pred.iter().enumerate().take(c.steps) {
+            cell.lateral_pred.add(p[0] as f64 - c.truth_pred[k][0]);
+            cell.speed_pred.add(p[2] as f64 - c.truth_pred[k][2]);
+        }
+        if let Some(tr) = &c.truth_ref {
+            for (k, p) in t.reference.iter().enumerate().take(c.steps) {
+                cell.lateral_ref.add(p[0] as f64 - tr[k][0]);
+                cell.speed_ref.add(p[2] as f64 - tr[k][2]);
+            }
+        }
+    }
+    let truth: Vec<[f64; 2]> = c.truth_pred.iter().map(|p| [p[0], p[1]]).collect();
+    let paths: Vec<Vec<[f64; 2]>> = s
+        .samples
+        .iter()
+        .map(|t| t.pred.iter().map(|p| [p[0] as f64, p[1] as f64]).collect())
+        .collect();
+    let k = opts.k.min(paths.len());
+    if let Some((ade, fde)) = metrics::min_ade_fde(&paths[..k], &truth) {
+        cell.min_ade_sum = ade;
+        cell.min_fde_sum = fde;
+        cell.misses = (fde > opts.miss_threshold_m) as u64;
+    }
+    if !paths.is_empty() {
+        let nll: f64 = (0..c.steps)
+            .map(|j| {
+                let pts: Vec<[f64; 2]> = paths.iter().filter_map(|p| p.get(j).copied()).collect();
+                metrics::gaussian_nll(&pts, truth[j], opts.nll_regularisation)
+            })
+            .sum::<f64>()
+            / c.steps as f64;
+        cell.nll_sum = nll;
+    }
+    cell
+}
+
+/// A baseline's errors on one case.
+fn score_baseline(c: &Case, b: Baseline) -> BaselineCell {
+    let p = &c.lab.pred;
+    let crossing = c.lab.areas[c.lab.area.index()]
+        .crossing_mark
+        .filter(|_| c.row != Row::Keep)
+        .map(|mark| Crossing {
+            mark,
+            time: c.steps as f64 * DT,
+        });
+    let start = Start {
+        x: p.x,
+        lateral_velocity: p.lateral_velocity,
+        speed: p.speed,
+        acceleration: p.acceleration,
+    };
+    let mut cell = BaselineCell {
+        cases: 1,
+        ..Default::default()
+    };
+    for (k, q) in baselines::predict(b, &start, crossing, c.steps, DT)
+        .iter()
+        .enumerate()
+    {
+        cell.lateral_pred.add(q[0] - c.truth_pred[k][0]);
+        cell.speed_pred.add(q[1] - c.truth_pred[k][2]);
+    }
+    if let Some(tr) = &c.truth_ref {
+        let r = &c.lab.reference;
+        let lateral_velocity = c
+            .lab
+            .scene
+            .vehicles
+            .iter()
+            .find(|v| Some(v.id) == r.id)
+            .map_or(0.0, |v| v.lateral_velocity);
+        let rs = Start {
+            x: r.x,
+            lateral_velocity,
+            speed: r.speed,
+            acceleration: r.acceleration,
+        };
+        // The reference keeps its lane: the lane-change baseline holds its lateral position.
+        for (k, q) in baselines::predict(b, &rs, None, c.steps, DT)
+            .iter()
+            .enumerate()
+        {
+            cell.lateral_ref.add(q[0] - tr[k][0]);
+            cell.speed_ref.add(q[1] - tr[k][2]);
+        }
+    }
+    cell
+}
+
+/// Fig. 3-like scenes: the served prediction (every area, the served sampler) at 4, 3, 2 and
+/// 1 s before the crossing of a few held-out lane changes, with the truth.
+fn scene_plots(
+    models: &Arc<ModelSet>,
+    cases: &[Case],
+    case_event: &[usize],
+    opts: &EvalOptions,
+) -> Result<Vec<(String, Vec<ScenePlot>)>> {
+    let predictor = Predictor::new(models.clone(), 2)?;
+    // Events with a 4 s case and a real reference, alternating yield and pass.
+    let mut chosen: Vec<usize> = Vec::new();
+    for want in [Row::Yield, Row::Pass]
+        .iter()
+        .cycle()
+        .take(opts.plot_events * 2)
+    {
+        if chosen.len() >= opts.plot_events {
+            break;
+        }
+        let pick = (0..cases.len()).find(|&i| {
+            let c = &cases[i];
+            c.row == *want
+                && c.horizon == 0
+                && c.truth_ref.is_some()
+                && !chosen
+                    .iter()
+                    .any(|&j| cases[j].lab.pred.id == c.lab.pred.id)
+        });
+        chosen.extend(pick);
+    }
+    let mut out = Vec::new();
+    for &i in &chosen {
+        let ev = case_event[i];
+        let mut panels = Vec::new();
+        for hi in [0usize, 1, 2, 4] {
+            let Some(c) = cases
+                .iter()
+                .zip(case_event)
+                .find(|(c, e)| **e == ev && c.horizon == hi)
+                .map(|(c, _)| c)
+            else {
+                continue;
+            };
+            panels.push(scene_plot(&predictor, c, opts)?);
+        }
+        let c = &cases[i];
+        out.push((
+            format!(
+                "vehicle {} ({} area {})",
+                c.lab.pred.id,
+                row_key(c.row),
+                c.lab.area.number()
+            ),
+            panels,
+        ));
+    }
+    Ok(out)
+}
+
+fn scene_plot(predictor: &Predictor, c: &Case, opts: &EvalOptions) -> Result<ScenePlot> {
+    let horizon_steps = 40;
+    let req = ValidRequest {
+        scene: c.lab.scene.clone(),
+        targets: vec![c.lab.pred.id],
+        samples: opts.samples,
+        horizon_steps,
+        seed: opts.seed,
+        sampler: opts.sampler,
+        output: OutputOptions::default(),
+    };
+    let resp = predictor.predict(&req)?;
+    let mut samples = Vec::new();
+    let mut weights = [0.0; N_AREAS];
+    for t in &resp.predictions {
+        for a in &t.areas {
+            if let Some(w) = weights.get_mut(a.area as usize - 1) {
+                *w = a.weight;
+            }
+            for s in a.samples.iter().flatten() {
+                let xy = |tr: &crate::api::Track| -> Vec<(f64, f64)> {
+                    match (&tr.x, &tr.y) {
+                        (Some(x), Some(y)) => x
+                            .iter()
+                            .zip(y)
+                            .map(|(&x, &y)| (x as f64, y as f64))
+                            .collect(),
+                        _ => vec![],
+                    }
+                };
+                let r = s.reference.as_ref().map(xy).unwrap_or_default();
+                samples.push(PlottedSample {
+                    area: a.area,
+                    pred: xy(&s.pred),
+                    reference: r,
+                });
+            }
+        }
+    }
+    let reference_id = c.lab.reference.id;
+    let vehicles = c
+        .lab
+        .scene
+        .vehicles
+        .iter()
+        .filter(|v| (v.y - c.lab.pred.y).abs() < 80.0)
+        .map(|v| {
+            let role = if v.id == c.lab.pred.id {
+                Role::Pred
+            } else if Some(v.id) == reference_id {
+                Role::Reference
+            } else {
+                Role::Other
+            };
+            (v.x, v.y, v.length, v.width, role)
+        })
+        .collect();
+    Ok(ScenePlot {
+        title: format!("{:.1} s before the crossing", c.steps as f64 * DT),
+        markings: c.lab.scene.road.markings().to_vec(),
+        vehicles,
+        samples,
+        weights,
+        truth_pred: c.truth_pred.iter().map(|p| (p[0], p[1])).collect(),
+        truth_ref: c.truth_ref.iter().flatten().map(|p| (p[0], p[1])).collect(),
+    })
+}

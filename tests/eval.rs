@@ -1,0 +1,145 @@
+//! `scenecast eval` end to end on a generated fixture: prepare, then the CLI writes the report;
+//! the report's numbers are checked where the fixture fixes the answer.
+
+mod common;
+
+use common::{fixture_track, write_fixture};
+use scenecast::data::ngsim::Track;
+use serde_json::Value;
+use std::path::Path;
+use std::process::Command;
+
+fn fixture(dir: &Path) -> std::path::PathBuf {
+    // Three lanes of constant-speed traffic; every second vehicle changes lane once, its
+    // centre crossing the mark at 6 or 7 s, so every horizon up to 4 s has cases.
+    let tracks: Vec<Track> = (0..36)
+        .map(|i| {
+            let lane = 1 + (i % 3) as u32;
+            let change = match i % 4 {
+                0 if lane < 3 => Some((lane + 1, 6.0)),
+                1 if lane > 1 => Some((lane - 1, 7.0)),
+                _ => None,
+            };
+            fixture_track(
+                i,
+                lane,
+                10.0 + 14.0 * (i / 3) as f64,
+                14.0 + (i % 4) as f64,
+                0..110,
+                change,
+            )
+        })
+        .collect();
+    write_fixture(dir, "fx", &tracks)
+}
+
+fn eval(prep: &Path, out: &Path) -> Value {
+    let o = Command::new(env!("CARGO_BIN_EXE_scenecast"))
+        .args([
+            "eval",
+            "--split",
+            "all",
+            "--samples",
+            "16",
+            "--plot-events",
+            "2",
+        ])
+        .arg("--data")
+        .arg(prep)
+        .arg("--models")
+        .arg(common::models_dir())
+        .arg("--out")
+        .arg(out)
+        .output()
+        .expect("run scenecast eval");
+    assert!(
+        o.status.success(),
+        "eval failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let text = std::fs::read_to_string(out.join("report.json")).expect("report.json");
+    serde_json::from_str(&text).expect("report.json parses")
+}
+
+fn rmse(cell: &Value, q: &str) -> Option<f64> {
+    let e = &cell[q];
+    let n = e["n"].as_f64()?;
+    (n > 0.0).then(|| (e["sum"].as_f64().unwrap_or(f64::NAN) / n).sqrt())
+}
+
+#[test]
+fn eval_writes_table_one_baselines_and_figures() {
+    let dir = tempfile::tempdir().unwrap();
+    let csv = fixture(dir.path());
+    let prep = dir.path().join("prep");
+    let summary =
+        scenecast::data::prepare::prepare(&[csv], None, &prep, &Default::default()).unwrap();
+    let out = dir.path().join("report");
+    let r = eval(&prep, &out);
+
+    // The evaluation labels exactly the frames `prepare` labelled (one labelling code).
+    let prepared_rows: usize = summary.simp_rows.values().flat_map(|m| m.values()).sum();
+    assert_eq!(r["simp"]["rows"].as_u64(), Some(prepared_rows as u64));
+    let acc = r["simp"]["accuracy"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&acc));
+
+    // Keep has its single 4 s column; every lane-change row that has cases is filled at every
+    // horizon, with finite errors and a sample count of 16 per case.
+    let keep = &r["models"]["keep"];
+    assert!(keep[0]["cases"].as_u64().unwrap() > 0);
+    assert!(keep.as_array().unwrap()[1..].iter().all(Value::is_null));
+    let mut lane_change_cases = 0;
+    for row in ["yield", "pass", "pass_notime"] {
+        let cells = r["models"][row].as_array().unwrap();
+        if cells[0].is_null() {
+            continue;
+        }
+        for c in cells {
+            let cases = c["cases"].as_u64().expect("every horizon filled");
+            lane_change_cases += cases;
+            assert_eq!(c["samples"].as_u64(), Some(16 * cases));
+            for q in ["lateral_pred", "speed_pred"] {
+                assert!(rmse(c, q).unwrap().is_finite(), "{row} {q}");
+            }
+            assert!(c["redrawn"].as_u64().unwrap() <= c["samples"].as_u64().unwrap());
+        }
+    }
+    assert!(lane_change_cases > 0);
+
+    // Known answers from the fixture: speeds are constant, so constant velocity is exact up to
+    // the smoother; keepers never move laterally, so holding the lateral position is exact.
+    let cv = &r["baselines"]["constant_velocity"];
+    let lc = &r["baselines"]["lane_change"];
+    assert!(rmse(&cv["keep"][0], "speed_pred").unwrap() < 0.05);
+    assert!(rmse(&lc["keep"][0], "lateral_pred").unwrap() < 0.05);
+    // 4 s before the crossing the fixture has not started moving: constant velocity misses
+    // the whole lateral move, the lane-change baseline (which knows when) much less.
+    let cv4 = rmse(&cv["lane_changes"][0], "lateral_pred").unwrap();
+    let lc4 = rmse(&lc["lane_changes"][0], "lateral_pred").unwrap();
+    assert!(cv4 > 0.5 && lc4 < cv4 / 2.0, "cv {cv4} lc {lc4}");
+
+    // The Markdown report carries the paper's numbers beside ours, and the figures exist.
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("## Table I (a)") && md.contains("## Table I (b)"));
+    let yield_pred = md
+        .lines()
+        .find(|l| l.starts_with("| Yield | pred |"))
+        .unwrap();
+    assert!(yield_pred.contains("(0.51)") && yield_pred.contains("(0.08)"));
+    for f in ["error_vs_horizon.svg", "calibration.svg", "scene_1.svg"] {
+        let svg = std::fs::read_to_string(out.join(f)).unwrap();
+        assert!(
+            svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"),
+            "{f}"
+        );
+    }
+
+    // Same seed, same report (but for the wall time).
+    let again = eval(&prep, &dir.path().join("again"));
+    let strip = |mut v: Value| {
+        v["seconds"] = Value::Null;
+        v["prepared"] = Value::Null;
+        v
+    };
+    assert_eq!(strip(r), strip(again));
+}
