@@ -67,6 +67,58 @@ enum Command {
         #[arg(required = true)]
         inputs: Vec<PathBuf>,
     },
+    /// Held-out events -> the paper's Table I, baselines, probabilistic metrics and figures
+    /// (see `eval`).
+    Eval {
+        /// Directory written by `prepare` (its sources are re-read and checked by hash).
+        #[arg(long)]
+        data: PathBuf,
+        /// Model directory.
+        #[arg(long, env = "SCENECAST_MODELS", default_value = "models")]
+        models: PathBuf,
+        /// Output directory for report.md, report.json and the SVG figures.
+        #[arg(long)]
+        out: PathBuf,
+        /// Events to evaluate.
+        #[arg(long, value_enum, default_value_t = scenecast::eval::SplitFilter::Test)]
+        split: scenecast::eval::SplitFilter,
+        /// Samples per case.
+        #[arg(long, default_value_t = 64)]
+        samples: usize,
+        /// K of minADE/minFDE.
+        #[arg(long, default_value_t = 10)]
+        k: usize,
+        /// Seed of every random stream.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Lane changes drawn like the paper's Fig. 3.
+        #[arg(long, default_value_t = 3)]
+        plot_events: usize,
+        /// Report title.
+        #[arg(long, default_value = "held-out events")]
+        title: String,
+    },
+    /// Print a POST /predict body made from one recorded frame of NGSIM-format data (smoothed as
+    /// `prepare` smooths it), e.g. to replay real traffic against the server.
+    Scene {
+        /// Trajectory file, with `<name>.road.json` beside it.
+        input: PathBuf,
+        /// Frame number.
+        #[arg(long)]
+        frame: i64,
+        /// Only vehicles within this distance (m) of the section's middle vehicle.
+        #[arg(long, default_value_t = 120.0)]
+        window: f64,
+        /// Targets: the N vehicles nearest the middle (0 = every vehicle in the window).
+        #[arg(long, default_value_t = 1)]
+        targets: usize,
+        /// Samples N_s in the body.
+        #[arg(long, default_value_t = 128)]
+        samples: usize,
+        /// Seed in the body.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
     /// Write untrained ONNX models of the right shapes (tests, benchmarks).
     SynthModels {
         /// Output directory.
@@ -160,6 +212,86 @@ fn main() -> anyhow::Result<()> {
                 "{}",
                 serde_json::to_string_pretty(&scenecast::data::stats::stats(&traffics))?
             );
+            Ok(())
+        }
+        Command::Eval {
+            data,
+            models,
+            out,
+            split,
+            samples,
+            k,
+            seed,
+            plot_events,
+            title,
+        } => {
+            anyhow::ensure!(samples > 0 && k > 0, "--samples and --k must be positive");
+            let set = Arc::new(ModelSet::load(&models)?);
+            let opts = scenecast::eval::EvalOptions {
+                split,
+                samples,
+                k,
+                seed,
+                plot_events,
+                title,
+                ..Default::default()
+            };
+            let report = scenecast::eval::evaluate(&data, set, &opts)?;
+            for f in scenecast::eval::report::write(&report, &out)? {
+                eprintln!("wrote {}", f.display());
+            }
+            Ok(())
+        }
+        Command::Scene {
+            input,
+            frame,
+            window,
+            targets,
+            samples,
+            seed,
+        } => {
+            let road = scenecast::data::road::read(&scenecast::data::road::beside(&input))?;
+            let tracks = scenecast::data::ngsim::read(&input)?;
+            let traffic = scenecast::data::events::Traffic::new(road, &tracks, &Default::default());
+            let scene = traffic
+                .scene(frame)
+                .with_context(|| format!("no vehicles at frame {frame}"))?;
+            let mut ys: Vec<f64> = scene.vehicles.iter().map(|v| v.y).collect();
+            ys.sort_by(f64::total_cmp);
+            let mid = ys[ys.len() / 2];
+            let round = |v: f64| (v * 1000.0).round() / 1000.0;
+            let mut input = scene.to_input();
+            input.vehicles.retain(|v| (v.y - mid).abs() <= window);
+            for v in &mut input.vehicles {
+                for f in [
+                    &mut v.x,
+                    &mut v.y,
+                    &mut v.speed,
+                    &mut v.lateral_velocity,
+                    &mut v.acceleration,
+                    &mut v.length,
+                    &mut v.width,
+                ] {
+                    *f = round(*f);
+                }
+            }
+            let mut by_distance: Vec<(f64, u64)> = input
+                .vehicles
+                .iter()
+                .map(|v| ((v.y - mid).abs(), v.id))
+                .collect();
+            by_distance.sort_by(|a, b| a.0.total_cmp(&b.0));
+            let mut body = serde_json::json!({
+                "scene": input,
+                "samples": samples,
+                "horizon": 4.0,
+                "seed": seed,
+            });
+            if targets > 0 {
+                let ids: Vec<u64> = by_distance.iter().take(targets).map(|p| p.1).collect();
+                body["targets"] = serde_json::json!(ids);
+            }
+            println!("{}", serde_json::to_string_pretty(&body)?);
             Ok(())
         }
         Command::Healthcheck { addr } => {

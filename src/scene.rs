@@ -232,6 +232,30 @@ impl Scene {
         })
     }
 
+    /// The scene as a request body carries it.
+    pub fn to_input(&self) -> SceneInput {
+        SceneInput {
+            road: RoadInput {
+                lane_markings: self.road.markings().to_vec(),
+            },
+            vehicles: self
+                .vehicles
+                .iter()
+                .map(|v| VehicleInput {
+                    id: v.id,
+                    x: v.x,
+                    y: v.y,
+                    speed: v.speed,
+                    lateral_velocity: v.lateral_velocity,
+                    acceleration: v.acceleration,
+                    length: v.length,
+                    width: v.width,
+                    lane: Some(v.lane),
+                })
+                .collect(),
+        }
+    }
+
     /// Validates a scene from the wire; the error names the first offending field.
     pub fn validate(input: SceneInput, limits: &SceneLimits) -> Result<Scene> {
         if input.road.lane_markings.len() > limits.max_lanes + 1 {

@@ -1,4 +1,5 @@
-//! The `predict` command prints what the server returns for the same request and seed.
+//! The CLI beside `serve`: `predict` prints what the server returns for the same request and
+//! seed; `scene` turns a recorded frame into a request body.
 
 mod common;
 
@@ -45,4 +46,51 @@ fn cli_refuses_a_bad_scene_with_the_field_named() {
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("scene.vehicles[0].x"), "{err}");
+}
+
+#[test]
+fn cli_scene_turns_a_recorded_frame_into_a_request_that_predicts() {
+    let dir = tempfile::tempdir().unwrap();
+    // Three lanes, four vehicles each, 20 m apart; frame 30 is 3 s in.
+    let tracks: Vec<_> = (0..12)
+        .map(|i| {
+            common::fixture_track(
+                i,
+                1 + (i % 3) as u32,
+                20.0 * (i / 3) as f64,
+                12.0,
+                0..60,
+                None,
+            )
+        })
+        .collect();
+    let csv = common::write_fixture(dir.path(), "rec", &tracks);
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_scenecast"))
+        .args(["scene", "--frame", "30", "--targets", "3", "--samples", "8"])
+        .arg(&csv)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let body: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(body["scene"]["vehicles"].as_array().unwrap().len(), 12);
+    assert_eq!(body["targets"].as_array().unwrap().len(), 3);
+    // Positions are the recorded ones at frame 30 (feet in the file, metres here).
+    let v0 = body["scene"]["vehicles"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|v| v["id"] == 0)
+        .unwrap();
+    assert!((v0["y"].as_f64().unwrap() - 36.0).abs() < 0.05, "{v0}");
+    assert!((v0["speed"].as_f64().unwrap() - 12.0).abs() < 0.05, "{v0}");
+    let path = dir.path().join("req.json");
+    std::fs::write(&path, &out.stdout).unwrap();
+    let p = run_predict(&path);
+    assert!(p.status.success(), "{}", String::from_utf8_lossy(&p.stderr));
+    let r: Value = serde_json::from_slice(&p.stdout).unwrap();
+    assert_eq!(r["predictions"].as_array().unwrap().len(), 3);
 }
