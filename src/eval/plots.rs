@@ -254,8 +254,12 @@ fn draw_scene_panel(
         };
         let pts: Vec<(f64, f64)> = pred.iter().map(|&(x, y)| (y, x)).collect();
         chart.draw_series(LineSeries::new(pts, c.mix(0.35).stroke_width(1)))?;
-        let pts: Vec<(f64, f64)> = reference.iter().map(|&(x, y)| (y, x)).collect();
-        chart.draw_series(LineSeries::new(pts, TRUTH_REF.mix(0.12).stroke_width(1)))?;
+        // The keep area's reference is the leader, not a lane-change partner: left out, as
+        // the paper's figure leaves keep out.
+        if smp.area != 5 {
+            let pts: Vec<(f64, f64)> = reference.iter().map(|&(x, y)| (y, x)).collect();
+            chart.draw_series(LineSeries::new(pts, TRUTH_REF.mix(0.12).stroke_width(1)))?;
+        }
     }
     let swap = |v: &[(f64, f64)]| v.iter().map(|&(x, y)| (y, x)).collect::<Vec<_>>();
     chart.draw_series(DashedLineSeries::new(

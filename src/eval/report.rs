@@ -353,7 +353,7 @@ pub fn markdown(r: &Report, scene_files: &[(String, String)]) -> String {
             "Held-out lane changes as the service predicts them (every area, the served sampler, \
              {} samples, 4 s horizon) at 4, 3, 2 and 1 s before the crossing: P yellow, the true \
              area's reference blue, samples of P orange (yield) / green (pass) / grey (keep), \
-             the reference's samples light blue, the real trajectories dashed (P red, reference \
+             the reference's samples light blue (lane-change areas only; keep's reference is the leader), the real trajectories dashed (P red, reference \
              blue) up to the crossing. Driving direction to the right, left lanes on top.\n",
             r.samples
         );
