@@ -106,6 +106,13 @@ fn eval_writes_table_one_baselines_and_figures() {
     }
     assert!(lane_change_cases > 0);
 
+    // The served prediction: K = 10 samples per case over every area.
+    let served = &r["served"]["keep"][0];
+    let cases = served["cases"].as_u64().unwrap();
+    assert!(cases > 0);
+    assert_eq!(served["samples"].as_u64(), Some(10 * cases));
+    assert!(served["true_area_samples"].as_u64().unwrap() <= 10 * cases);
+
     // Known answers from the fixture: speeds are constant, so constant velocity is exact up to
     // the smoother; keepers never move laterally, so holding the lateral position is exact.
     let cv = &r["baselines"]["constant_velocity"];

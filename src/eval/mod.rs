@@ -19,7 +19,7 @@ pub mod metrics;
 pub mod plots;
 pub mod report;
 
-use crate::api::{OutputOptions, ValidRequest};
+use crate::api::{Field, OutputOptions, ValidRequest};
 use crate::areas::{Agent, Area, MotionModel, N_AREAS};
 use crate::data::ekf::EkfParams;
 use crate::data::events::{self, Event, EventKind, Labelled, Traffic};
@@ -287,6 +287,37 @@ impl BaselineCell {
     }
 }
 
+/// The served prediction (every area, Algorithm 1 as the server runs it) on one group of cases.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct ServedCell {
+    /// Cases.
+    pub cases: u64,
+    /// Cases whose most likely area is the true one.
+    pub top_area_hits: u64,
+    /// Samples drawn (K per case).
+    pub samples: u64,
+    /// Samples allocated to the true area.
+    pub true_area_samples: u64,
+    /// Sum over cases of minADE_K over the steps each sample covers (m).
+    pub min_ade_sum: f64,
+    /// Sum over cases of minFDE_K at each sample's last step (m).
+    pub min_fde_sum: f64,
+    /// Cases with minFDE_K above the miss threshold.
+    pub misses: u64,
+}
+
+impl ServedCell {
+    fn merge(&mut self, o: &ServedCell) {
+        self.cases += o.cases;
+        self.top_area_hits += o.top_area_hits;
+        self.samples += o.samples;
+        self.true_area_samples += o.true_area_samples;
+        self.min_ade_sum += o.min_ade_sum;
+        self.min_fde_sum += o.min_fde_sum;
+        self.misses += o.misses;
+    }
+}
+
 /// The upper module on every held-out frame.
 #[derive(Debug, Clone, Serialize)]
 pub struct SimpMetrics {
@@ -396,6 +427,8 @@ pub struct Report {
     pub models: BTreeMap<String, Vec<Option<ModelCell>>>,
     /// Per (baseline, event row: keep, yield, pass, lane_changes) and horizon index.
     pub baselines: BTreeMap<String, BTreeMap<String, Vec<Option<BaselineCell>>>>,
+    /// The served prediction with K samples, per (event row: keep, yield, pass) and horizon.
+    pub served: BTreeMap<String, Vec<Option<ServedCell>>>,
     /// Upper module.
     pub simp: SimpMetrics,
     /// Wall time of the run (s).
@@ -737,7 +770,9 @@ pub fn evaluate(prepared: &Path, models: Arc<ModelSet>, opts: &EvalOptions) -> R
         baselines_out.insert(key, per);
     }
 
-    let scenes = scene_plots(&models, &cases, &case_event, opts)?;
+    let predictor = Predictor::new(models.clone(), 2)?;
+    let served = served_scores(&predictor, &cases, opts)?;
+    let scenes = scene_plots(&predictor, &cases, &case_event, opts)?;
     Ok(Report {
         title: opts.title.clone(),
         prepared: prepared.display().to_string(),
@@ -754,6 +789,7 @@ pub fn evaluate(prepared: &Path, models: Arc<ModelSet>, opts: &EvalOptions) -> R
         horizons: HORIZONS.to_vec(),
         models: models_out,
         baselines: baselines_out,
+        served,
         simp,
         seconds: started.elapsed().as_secs_f64(),
         scenes,
@@ -963,15 +999,97 @@ fn score_baseline(c: &Case, b: Baseline) -> BaselineCell {
     cell
 }
 
+/// What a planner gets: the service asked for K samples over the case's horizon (every area,
+/// N_s split by SIMP's weights, roll-outs of min(T, horizon)), scored against the truth over
+/// the steps each sample covers.
+fn served_scores(
+    predictor: &Predictor,
+    cases: &[Case],
+    opts: &EvalOptions,
+) -> Result<BTreeMap<String, Vec<Option<ServedCell>>>> {
+    let mut cells: BTreeMap<(Row, usize), ServedCell> = BTreeMap::new();
+    for (i, c) in cases.iter().enumerate() {
+        let req = ValidRequest {
+            scene: c.lab.scene.clone(),
+            targets: vec![c.lab.pred.id],
+            samples: opts.k,
+            horizon_steps: c.steps,
+            seed: sampler::task_seed(opts.seed, i, N_AREAS),
+            sampler: opts.sampler,
+            output: OutputOptions {
+                samples_per_area: None,
+                fields: vec![Field::X, Field::Y],
+                include_reference: false,
+                summaries: false,
+            },
+        };
+        let resp = predictor.predict(&req)?;
+        let mut cell = ServedCell {
+            cases: 1,
+            ..Default::default()
+        };
+        let truth: Vec<[f64; 2]> = c.truth_pred.iter().map(|p| [p[0], p[1]]).collect();
+        let mut paths: Vec<Vec<[f64; 2]>> = Vec::new();
+        let true_number = c.lab.area.number();
+        for t in &resp.predictions {
+            let best = t
+                .areas
+                .iter()
+                .max_by(|a, b| a.weight.total_cmp(&b.weight))
+                .map(|a| a.area);
+            cell.top_area_hits += (best == Some(true_number)) as u64;
+            for a in &t.areas {
+                for smp in a.samples.iter().flatten() {
+                    cell.samples += 1;
+                    cell.true_area_samples += (a.area == true_number) as u64;
+                    if let (Some(x), Some(y)) = (&smp.pred.x, &smp.pred.y) {
+                        paths.push(
+                            x.iter()
+                                .zip(y)
+                                .map(|(&x, &y)| [x as f64, y as f64])
+                                .collect(),
+                        );
+                    }
+                }
+            }
+        }
+        // Each sample against the truth over the steps it covers.
+        let scored: Vec<(f64, f64)> = paths
+            .iter()
+            .filter(|p| !p.is_empty())
+            .map(|p| metrics::ade_fde(p, &truth[..p.len().min(truth.len())]))
+            .collect();
+        if let (Some(ade), Some(fde)) = (
+            scored.iter().map(|s| s.0).reduce(f64::min),
+            scored.iter().map(|s| s.1).reduce(f64::min),
+        ) {
+            cell.min_ade_sum = ade;
+            cell.min_fde_sum = fde;
+            cell.misses = (fde > opts.miss_threshold_m) as u64;
+        }
+        cells.entry((c.row, c.horizon)).or_default().merge(&cell);
+    }
+    Ok([Row::Keep, Row::Yield, Row::Pass]
+        .iter()
+        .map(|&r| {
+            (
+                row_key(r).to_string(),
+                (0..HORIZONS.len())
+                    .map(|h| cells.get(&(r, h)).copied())
+                    .collect(),
+            )
+        })
+        .collect())
+}
+
 /// Fig. 3-like scenes: the served prediction (every area, the served sampler) at 4, 3, 2 and
 /// 1 s before the crossing of a few held-out lane changes, with the truth.
 fn scene_plots(
-    models: &Arc<ModelSet>,
+    predictor: &Predictor,
     cases: &[Case],
     case_event: &[usize],
     opts: &EvalOptions,
 ) -> Result<Vec<(String, Vec<ScenePlot>)>> {
-    let predictor = Predictor::new(models.clone(), 2)?;
     // Events with a 4 s case and a real reference, alternating yield and pass.
     let mut chosen: Vec<usize> = Vec::new();
     for want in [Row::Yield, Row::Pass]
@@ -1006,7 +1124,7 @@ fn scene_plots(
             else {
                 continue;
             };
-            panels.push(scene_plot(&predictor, c, opts)?);
+            panels.push(scene_plot(predictor, c, opts)?);
         }
         let c = &cases[i];
         out.push((

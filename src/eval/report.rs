@@ -223,6 +223,40 @@ pub fn markdown(r: &Report, scene_files: &[(String, String)]) -> String {
     }
     s.push('\n');
 
+    let _ = writeln!(s, "## The served prediction, as a planner gets it\n");
+    let _ = writeln!(
+        s,
+        "The same cases sent through the whole service: every area, K = {} samples split by \
+         SIMP's weights, roll-outs of min(T, horizon) as served. Top area: the most likely area \
+         is the true one. True-area share: samples allocated to the true area. minADE/minFDE \
+         over the K samples, each sample scored over the steps it covers (FDE at its last \
+         step); a miss is minFDE above {} m.\n",
+        r.k, r.miss_threshold_m
+    );
+    let _ = writeln!(
+        s,
+        "| Events | horizon | cases | top area | true-area share | minADE (m) | minFDE (m) | miss rate |\n|---|---|---|---|---|---|---|---|"
+    );
+    for (g, label) in [("keep", "keep"), ("yield", "yield"), ("pass", "pass")] {
+        for (h, hv) in HORIZONS.iter().enumerate() {
+            let Some(c) = r.served.get(g).and_then(|v| v[h].as_ref()) else {
+                continue;
+            };
+            let per = |x: f64| (c.cases > 0).then(|| x / c.cases as f64);
+            let _ = writeln!(
+                s,
+                "| {label} | {hv} s | {} | {} | {} | {} | {} | {} |",
+                c.cases,
+                f3(per(c.top_area_hits as f64)),
+                f3((c.samples > 0).then(|| c.true_area_samples as f64 / c.samples as f64)),
+                f2(per(c.min_ade_sum)),
+                f2(per(c.min_fde_sum)),
+                f3(per(c.misses as f64)),
+            );
+        }
+    }
+    s.push('\n');
+
     let m = &r.simp;
     let _ = writeln!(s, "## Upper module (SIMP) on every frame of these events\n");
     let _ = writeln!(
