@@ -1,4 +1,5 @@
 """Networks and losses (paper Section II and III-C; DESIGN.md)."""
+import copy
 import math
 
 import torch
@@ -99,14 +100,26 @@ class SimpExport(nn.Module):
 
 
 class DecoderExport(nn.Module):
-    """What the service runs: raw condition and z in, raw action out."""
+    """What the service runs: raw condition and z in, raw action out. The condition's and the
+    action's normalisation are folded into the first and the last layer, so the exported graph
+    is Concat, Gemm, Tanh, Gemm, Tanh, Gemm: element-wise ops on narrow tensors cost the
+    runtime more than their arithmetic (about 5 % of serving time with tract)."""
 
     def __init__(self, cvae, c_mean, c_std, a_mean, a_std):
         super().__init__()
-        self.decoder = cvae.decoder
-        for k, v in dict(c_mean=c_mean, c_std=c_std, a_mean=a_mean, a_std=a_std).items():
-            self.register_buffer(k, torch.as_tensor(v, dtype=torch.float32))
+        dec = copy.deepcopy(cvae.decoder)
+        c_mean, c_std, a_mean, a_std = (torch.as_tensor(v, dtype=torch.float64) for v in (c_mean, c_std, a_mean, a_std))
+        n = c_mean.shape[0]
+        first, last = dec[0], dec[-1]
+        with torch.no_grad():
+            w = first.weight.double()
+            b = first.bias.double() - w[:, :n] @ (c_mean / c_std)
+            w[:, :n] = w[:, :n] / c_std
+            first.weight.copy_(w.float())
+            first.bias.copy_(b.float())
+            last.weight.copy_((last.weight.double() * a_std[:, None]).float())
+            last.bias.copy_((last.bias.double() * a_std + a_mean).float())
+        self.decoder = dec
 
     def forward(self, cond, z):
-        h = torch.cat([(cond - self.c_mean) / self.c_std, z], dim=1)
-        return self.decoder(h) * self.a_std + self.a_mean
+        return self.decoder(torch.cat([cond, z], dim=1))
