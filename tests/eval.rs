@@ -3,34 +3,19 @@
 
 mod common;
 
-use common::{fixture_track, write_fixture};
-use scenecast::data::ngsim::Track;
+use common::{fleet, write_fixture};
 use serde_json::Value;
 use std::path::Path;
 use std::process::Command;
 
 fn fixture(dir: &Path) -> std::path::PathBuf {
-    // Three lanes of constant-speed traffic; every second vehicle changes lane once, its
-    // centre crossing the mark at 6 or 7 s, so every horizon up to 4 s has cases.
-    let tracks: Vec<Track> = (0..36)
-        .map(|i| {
-            let lane = 1 + (i % 3) as u32;
-            let change = match i % 4 {
-                0 if lane < 3 => Some((lane + 1, 6.0)),
-                1 if lane > 1 => Some((lane - 1, 7.0)),
-                _ => None,
-            };
-            fixture_track(
-                i,
-                lane,
-                10.0 + 14.0 * (i / 3) as f64,
-                14.0 + (i % 4) as f64,
-                0..110,
-                change,
-            )
-        })
-        .collect();
-    write_fixture(dir, "fx", &tracks)
+    // Constant-speed traffic on three lanes; the lane changes cross at 6 or 7 s, so every
+    // horizon up to 4 s has cases.
+    write_fixture(
+        dir,
+        "fx",
+        &fleet(36, 14.0, |i| 14.0 + (i % 4) as f64, 0..110),
+    )
 }
 
 fn eval(prep: &Path, out: &Path) -> Value {

@@ -7,31 +7,13 @@ mod common;
 #[allow(dead_code)]
 mod models_check;
 
-use common::{fixture_track, write_fixture};
-use scenecast::data::ngsim::Track;
+use common::{fleet, write_fixture};
 use std::process::Command;
 
 #[test]
 fn prepare_train_export_and_serve() {
     let dir = tempfile::tempdir().unwrap();
-    let tracks: Vec<Track> = (0..40)
-        .map(|i| {
-            let lane = 1 + (i % 3) as u32;
-            let change = match i % 4 {
-                0 if lane < 3 => Some((lane + 1, 6.0)),
-                1 if lane > 1 => Some((lane - 1, 7.0)),
-                _ => None,
-            };
-            fixture_track(
-                i,
-                lane,
-                10.0 + 12.0 * (i / 3) as f64,
-                15.0 + (i % 5) as f64,
-                0..120,
-                change,
-            )
-        })
-        .collect();
+    let tracks = fleet(40, 12.0, |i| 15.0 + (i % 5) as f64, 0..120);
     let csv = write_fixture(dir.path(), "fx", &tracks);
     let prep = dir.path().join("prep");
     scenecast::data::prepare::prepare(&[csv], None, &prep, &Default::default()).unwrap();

@@ -217,6 +217,35 @@ pub fn fixture_track(
     scenecast::data::ngsim::Track { vehicle: id, rows }
 }
 
+/// `n` vehicles over three lanes, `gap` metres apart per lane, speed `speed(i)`; every fourth
+/// vehicle changes one lane right (crossing at 6 s) and the next one lane left (at 7 s), where
+/// the road allows.
+pub fn fleet(
+    n: u64,
+    gap: f64,
+    speed: impl Fn(u64) -> f64,
+    frames: std::ops::Range<i64>,
+) -> Vec<scenecast::data::ngsim::Track> {
+    (0..n)
+        .map(|i| {
+            let lane = 1 + (i % 3) as u32;
+            let change = match i % 4 {
+                0 if lane < 3 => Some((lane + 1, 6.0)),
+                1 if lane > 1 => Some((lane - 1, 7.0)),
+                _ => None,
+            };
+            fixture_track(
+                i,
+                lane,
+                10.0 + gap * (i / 3) as f64,
+                speed(i),
+                frames.clone(),
+                change,
+            )
+        })
+        .collect()
+}
+
 /// Writes `<name>.csv` (NGSIM CSV) and `<name>.road.json` (three lanes) into `dir`.
 pub fn write_fixture(
     dir: &std::path::Path,
