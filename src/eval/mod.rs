@@ -463,6 +463,9 @@ struct Case {
     truth_ref: Option<Vec<[f64; 3]>>,
 }
 
+/// An event's SIMP rows, and its cases with the index of their row.
+type EventLabels = (Vec<SimpRow>, Vec<(usize, Case)>);
+
 /// A SIMP row for the upper-module metrics.
 struct SimpRow {
     features: [f32; N_SIMP_FEATURES],
@@ -581,37 +584,37 @@ pub fn evaluate(prepared: &Path, models: Arc<ModelSet>, opts: &EvalOptions) -> R
     }
 
     // Label every frame (SIMP rows) and every horizon start (cases), in parallel over events.
-    let labelled: Vec<(Vec<SimpRow>, Vec<Case>)> = selected
+    // Label every frame once: each is a SIMP row, and the frames h before the event end are
+    // also the cases (which keep the index of their row, for SIMP's output).
+    let labelled: Vec<EventLabels> = selected
         .par_iter()
         .map(|(e, ev)| {
             let traffic = &traffics[&e.source];
             let lane_change = ev.kind != EventKind::Keep;
-            let mut rows = Vec::new();
-            for f in ev.start..ev.end {
-                if let Some(l) = events::label(traffic, ev, f) {
-                    rows.push(SimpRow {
-                        features: features::simp_features(&l.scene.road, &l.pred, &l.neighbours),
-                        mask: std::array::from_fn(|a| l.areas[a].exists),
-                        area: l.area.index(),
-                        y_s: l.y_s,
-                        y_t: l.y_t,
-                        lane_change,
-                    });
-                }
-            }
-            let mut cases = Vec::new();
             let horizons: &[f64] = if lane_change {
                 &HORIZONS
             } else {
                 &HORIZONS[..1]
             };
-            for (hi, h) in horizons.iter().enumerate() {
-                let steps = (h / DT).round() as usize;
-                let f = ev.end - steps as i64;
-                if f < ev.start {
-                    continue;
-                }
+            let mut rows = Vec::new();
+            let mut cases = Vec::new();
+            for f in ev.start..ev.end {
                 let Some(lab) = events::label(traffic, ev, f) else {
+                    continue;
+                };
+                rows.push(SimpRow {
+                    features: features::simp_features(&lab.scene.road, &lab.pred, &lab.neighbours),
+                    mask: std::array::from_fn(|a| lab.areas[a].exists),
+                    area: lab.area.index(),
+                    y_s: lab.y_s,
+                    y_t: lab.y_t,
+                    lane_change,
+                });
+                let steps = (ev.end - f) as usize;
+                let Some(hi) = horizons
+                    .iter()
+                    .position(|h| (h / DT).round() as usize == steps)
+                else {
                     continue;
                 };
                 let Some(truth_pred) = future(traffic, &Agent::of(&lab.pred), f, steps) else {
@@ -627,25 +630,35 @@ pub fn evaluate(prepared: &Path, models: Arc<ModelSet>, opts: &EvalOptions) -> R
                     MotionModel::Pass | MotionModel::PassNoTime => Row::Pass,
                     MotionModel::Keep => Row::Keep,
                 };
-                cases.push(Case {
-                    row,
-                    horizon: hi,
-                    steps,
-                    lab,
-                    truth_pred,
-                    truth_ref,
-                });
+                cases.push((
+                    rows.len() - 1,
+                    Case {
+                        row,
+                        horizon: hi,
+                        steps,
+                        lab,
+                        truth_pred,
+                        truth_ref,
+                    },
+                ));
             }
+            // Longest horizon first, as the table reads.
+            cases.sort_by_key(|c| c.1.horizon);
             (rows, cases)
         })
         .collect();
     let mut simp_rows = Vec::new();
     let mut cases = Vec::new();
+    let mut case_row = Vec::new();
     let mut case_event = Vec::new();
     for (ei, (r, c)) in labelled.into_iter().enumerate() {
+        let base = simp_rows.len();
         simp_rows.extend(r);
         case_event.extend(std::iter::repeat_n(ei, c.len()));
-        cases.extend(c);
+        for (ri, case) in c {
+            case_row.push(base + ri);
+            cases.push(case);
+        }
     }
     tracing::info!(
         events = selected.len(),
@@ -654,24 +667,19 @@ pub fn evaluate(prepared: &Path, models: Arc<ModelSet>, opts: &EvalOptions) -> R
         "labelled"
     );
 
+    // SIMP once over every frame; the cases read their frame's output.
+    let feats: Vec<[f32; N_SIMP_FEATURES]> = simp_rows.iter().map(|r| r.features).collect();
+    let masks: Vec<[bool; N_AREAS]> = simp_rows.iter().map(|r| r.mask).collect();
+    let simp_out = predict_chunked(&models, &feats, &masks)?;
     let prior = training_prior(&models);
     let simp = simp_metrics(
-        &models,
         &simp_rows,
+        &simp_out,
         prior.as_ref(),
         opts.sampler.final_density_epsilon,
-    )?;
+    );
 
-    // SIMP at every case start, then one sampling task per (case, row).
-    let feats: Vec<[f32; N_SIMP_FEATURES]> = cases
-        .iter()
-        .map(|c| features::simp_features(&c.lab.scene.road, &c.lab.pred, &c.lab.neighbours))
-        .collect();
-    let masks: Vec<[bool; N_AREAS]> = cases
-        .iter()
-        .map(|c| std::array::from_fn(|a| c.lab.areas[a].exists))
-        .collect();
-    let simp_out = predict_chunked(&models, &feats, &masks)?;
+    // One sampling task per (case, row).
     let mut tasks: Vec<(usize, Row)> = Vec::new();
     for (i, c) in cases.iter().enumerate() {
         tasks.push((i, c.row));
@@ -699,7 +707,7 @@ pub fn evaluate(prepared: &Path, models: Arc<ModelSet>, opts: &EvalOptions) -> R
                     let a = c.lab.area.index();
                     AreaTask {
                         area: &c.lab.areas[a],
-                        gmm: &simp_out[i].gmms[a],
+                        gmm: &simp_out[case_row[i]].gmms[a],
                         pred: Agent::of(&c.lab.pred),
                         n: opts.samples,
                         horizon_steps: c.steps,
@@ -842,14 +850,11 @@ fn masked(w: &[f64; N_AREAS], mask: &[bool; N_AREAS]) -> [f64; N_AREAS] {
 }
 
 fn simp_metrics(
-    models: &ModelSet,
     rows: &[SimpRow],
+    outs: &[SimpOutput],
     prior: Option<&[f64; N_AREAS]>,
     epsilon: f64,
-) -> Result<SimpMetrics> {
-    let feats: Vec<_> = rows.iter().map(|r| r.features).collect();
-    let masks: Vec<_> = rows.iter().map(|r| r.mask).collect();
-    let outs = predict_chunked(models, &feats, &masks)?;
+) -> SimpMetrics {
     let n = rows.len().max(1) as f64;
     let keep = Area::Keep.index();
     let mut m = SimpMetrics {
@@ -869,7 +874,7 @@ fn simp_metrics(
         final_density_epsilon: epsilon,
     };
     let one_keep: [f64; N_AREAS] = std::array::from_fn(|a| (a == keep) as u8 as f64);
-    for (r, o) in rows.iter().zip(&outs) {
+    for (r, o) in rows.iter().zip(outs) {
         m.rows_per_area[r.area] += 1;
         let best = metrics::argmax(&o.weights);
         m.confusion[r.area][best] += 1;
@@ -895,7 +900,7 @@ fn simp_metrics(
         }
     }
     m.ece = m.calibration.ece();
-    Ok(m)
+    m
 }
 
 /// Table I errors and the extra metrics of one case's samples.
