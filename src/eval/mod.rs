@@ -188,13 +188,9 @@ struct EventRef {
     split: String,
 }
 
-/// One row of Table I and the extra sample metrics, for one model and horizon.
-#[derive(Debug, Clone, Default, Serialize)]
-pub struct ModelCell {
-    /// Cases (event starts).
-    pub cases: u64,
-    /// Cases whose reference is a real vehicle seen over the whole horizon (ref columns).
-    pub cases_with_reference: u64,
+/// The four error series of Table I, pooled over cases (and samples, for the models).
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct TableErrors {
     /// Lateral position of P (m).
     pub lateral_pred: SquaredError,
     /// Lateral position of the reference (m).
@@ -203,6 +199,53 @@ pub struct ModelCell {
     pub speed_pred: SquaredError,
     /// Longitudinal speed of the reference (m/s).
     pub speed_ref: SquaredError,
+}
+
+impl TableErrors {
+    fn merge(&mut self, o: &TableErrors) {
+        self.lateral_pred.merge(&o.lateral_pred);
+        self.lateral_ref.merge(&o.lateral_ref);
+        self.speed_pred.merge(&o.speed_pred);
+        self.speed_ref.merge(&o.speed_ref);
+    }
+
+    /// The four RMSEs (lateral pred, lateral ref, speed pred, speed ref).
+    pub fn rmse(&self) -> [Option<f64>; 4] {
+        [
+            self.lateral_pred.rmse(),
+            self.lateral_ref.rmse(),
+            self.speed_pred.rmse(),
+            self.speed_ref.rmse(),
+        ]
+    }
+
+    /// Adds P's predicted (lateral, speed) per step against the true (x, y, speed).
+    fn add_pred(&mut self, predicted: impl Iterator<Item = [f64; 2]>, truth: &[[f64; 3]]) {
+        for (q, t) in predicted.zip(truth) {
+            self.lateral_pred.add(q[0] - t[0]);
+            self.speed_pred.add(q[1] - t[2]);
+        }
+    }
+
+    /// The same for the reference.
+    fn add_ref(&mut self, predicted: impl Iterator<Item = [f64; 2]>, truth: &[[f64; 3]]) {
+        for (q, t) in predicted.zip(truth) {
+            self.lateral_ref.add(q[0] - t[0]);
+            self.speed_ref.add(q[1] - t[2]);
+        }
+    }
+}
+
+/// One row of Table I and the extra sample metrics, for one model and horizon.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct ModelCell {
+    /// Cases (event starts).
+    pub cases: u64,
+    /// Cases whose reference is a real vehicle seen over the whole horizon (ref columns).
+    pub cases_with_reference: u64,
+    /// Table I errors.
+    #[serde(flatten)]
+    pub errors: TableErrors,
     /// Sum over cases of minADE_K of P's position (m).
     pub min_ade_sum: f64,
     /// Sum over cases of minFDE_K (m).
@@ -223,10 +266,7 @@ impl ModelCell {
     fn merge(&mut self, o: &ModelCell) {
         self.cases += o.cases;
         self.cases_with_reference += o.cases_with_reference;
-        self.lateral_pred.merge(&o.lateral_pred);
-        self.lateral_ref.merge(&o.lateral_ref);
-        self.speed_pred.merge(&o.speed_pred);
-        self.speed_ref.merge(&o.speed_ref);
+        self.errors.merge(&o.errors);
         self.min_ade_sum += o.min_ade_sum;
         self.min_fde_sum += o.min_fde_sum;
         self.misses += o.misses;
@@ -234,16 +274,6 @@ impl ModelCell {
         self.samples += o.samples;
         self.redrawn += o.redrawn;
         self.redraws.add(&o.redraws);
-    }
-
-    /// The four RMSEs (lateral pred, lateral ref, speed pred, speed ref).
-    pub fn rmse(&self) -> [Option<f64>; 4] {
-        [
-            self.lateral_pred.rmse(),
-            self.lateral_ref.rmse(),
-            self.speed_pred.rmse(),
-            self.speed_ref.rmse(),
-        ]
     }
 
     /// Mean over cases of a per-case sum.
@@ -257,33 +287,15 @@ impl ModelCell {
 pub struct BaselineCell {
     /// Cases.
     pub cases: u64,
-    /// Lateral position of P.
-    pub lateral_pred: SquaredError,
-    /// Lateral position of the reference.
-    pub lateral_ref: SquaredError,
-    /// Speed of P.
-    pub speed_pred: SquaredError,
-    /// Speed of the reference.
-    pub speed_ref: SquaredError,
+    /// Table I errors.
+    #[serde(flatten)]
+    pub errors: TableErrors,
 }
 
 impl BaselineCell {
     fn merge(&mut self, o: &BaselineCell) {
         self.cases += o.cases;
-        self.lateral_pred.merge(&o.lateral_pred);
-        self.lateral_ref.merge(&o.lateral_ref);
-        self.speed_pred.merge(&o.speed_pred);
-        self.speed_ref.merge(&o.speed_ref);
-    }
-
-    /// The four RMSEs, in [`ModelCell::rmse`] order.
-    pub fn rmse(&self) -> [Option<f64>; 4] {
-        [
-            self.lateral_pred.rmse(),
-            self.lateral_ref.rmse(),
-            self.speed_pred.rmse(),
-            self.speed_ref.rmse(),
-        ]
+        self.errors.merge(&o.errors);
     }
 }
 
@@ -913,16 +925,13 @@ fn score_case(c: &Case, s: &AreaSamples, opts: &EvalOptions) -> ModelCell {
         redraws: s.redraws,
         ..Default::default()
     };
+    let lateral_speed = |p: &[f32; 3]| [p[0] as f64, p[2] as f64];
     for t in &s.samples {
-        for (k, p) in t.pred.iter().enumerate().take(c.steps) {
-            cell.lateral_pred.add(p[0] as f64 - c.truth_pred[k][0]);
-            cell.speed_pred.add(p[2] as f64 - c.truth_pred[k][2]);
-        }
+        let pred = t.pred.iter().take(c.steps).map(lateral_speed);
+        cell.errors.add_pred(pred, &c.truth_pred);
         if let Some(tr) = &c.truth_ref {
-            for (k, p) in t.reference.iter().enumerate().take(c.steps) {
-                cell.lateral_ref.add(p[0] as f64 - tr[k][0]);
-                cell.speed_ref.add(p[2] as f64 - tr[k][2]);
-            }
+            cell.errors
+                .add_ref(t.reference.iter().take(c.steps).map(lateral_speed), tr);
         }
     }
     let truth: Vec<[f64; 2]> = c.truth_pred.iter().map(|p| [p[0], p[1]]).collect();
@@ -970,22 +979,15 @@ fn score_baseline(c: &Case, b: Baseline) -> BaselineCell {
         cases: 1,
         ..Default::default()
     };
-    for (k, q) in baselines::predict(b, &start, crossing, c.steps, DT)
-        .iter()
-        .enumerate()
-    {
-        cell.lateral_pred.add(q[0] - c.truth_pred[k][0]);
-        cell.speed_pred.add(q[1] - c.truth_pred[k][2]);
-    }
+    cell.errors.add_pred(
+        baselines::predict(b, &start, crossing, c.steps, DT).into_iter(),
+        &c.truth_pred,
+    );
     if let Some(tr) = &c.truth_ref {
         let r = &c.lab.reference;
-        let lateral_velocity = c
-            .lab
-            .scene
-            .vehicles
-            .iter()
-            .find(|v| Some(v.id) == r.id)
-            .map_or(0.0, |v| v.lateral_velocity);
+        let lateral_velocity =
+            r.id.and_then(|id| c.lab.scene.get(id))
+                .map_or(0.0, |v| v.lateral_velocity);
         let rs = Start {
             x: r.x,
             lateral_velocity,
@@ -993,13 +995,10 @@ fn score_baseline(c: &Case, b: Baseline) -> BaselineCell {
             acceleration: r.acceleration,
         };
         // The reference keeps its lane: the lane-change baseline holds its lateral position.
-        for (k, q) in baselines::predict(b, &rs, None, c.steps, DT)
-            .iter()
-            .enumerate()
-        {
-            cell.lateral_ref.add(q[0] - tr[k][0]);
-            cell.speed_ref.add(q[1] - tr[k][2]);
-        }
+        cell.errors.add_ref(
+            baselines::predict(b, &rs, None, c.steps, DT).into_iter(),
+            tr,
+        );
     }
     cell
 }

@@ -60,7 +60,7 @@ fn draw_rmse_panel(
         report.models[row_key(r)]
             .iter()
             .zip(HORIZONS)
-            .filter_map(|(c, h)| c.as_ref().and_then(|c| c.rmse()[q]).map(|v| (h, v)))
+            .filter_map(|(c, h)| c.as_ref().and_then(|c| c.errors.rmse()[q]).map(|v| (h, v)))
             .collect()
     };
     let paper = |r: Row| -> Vec<(f64, f64)> {
@@ -74,7 +74,7 @@ fn draw_rmse_panel(
         report.baselines[b]["lane_changes"]
             .iter()
             .zip(HORIZONS)
-            .filter_map(|(c, h)| c.as_ref().and_then(|c| c.rmse()[q]).map(|v| (h, v)))
+            .filter_map(|(c, h)| c.as_ref().and_then(|c| c.errors.rmse()[q]).map(|v| (h, v)))
             .collect()
     };
     let baselines = [

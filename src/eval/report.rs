@@ -22,6 +22,14 @@ fn f3(v: Option<f64>) -> String {
     v.map_or("-".into(), |v| format!("{v:.3}"))
 }
 
+/// One table cell per horizon, joined as a Markdown row's middle.
+fn per_horizon(cell: impl Fn(usize) -> String) -> String {
+    (0..HORIZONS.len())
+        .map(cell)
+        .collect::<Vec<_>>()
+        .join(" | ")
+}
+
 const QUANTITY: [&str; 4] = ["lateral pred", "lateral ref", "speed pred", "speed ref"];
 
 /// Writes `report.md`, `report.json` and the figures into `out`; returns the files written.
@@ -111,17 +119,16 @@ pub fn markdown(r: &Report, scene_files: &[(String, String)]) -> String {
         let _ = writeln!(s, "| Model | Vehicle | {hz} |\n{sep}");
         for row in Row::ALL {
             for (v, q) in [("pred", q0), ("ref", q0 + 1)] {
-                let cells = (0..HORIZONS.len())
-                    .map(|h| {
-                        let ours = r.models[row_key(row)][h].as_ref().and_then(|c| c.rmse()[q]);
-                        let paper = row.paper(h).map(|p| p[q]);
-                        match (ours, paper) {
-                            (None, None) => "-".to_string(),
-                            (o, p) => format!("{} ({})", f2(o), f2(p)),
-                        }
-                    })
-                    .collect::<Vec<_>>()
-                    .join(" | ");
+                let cells = per_horizon(|h| {
+                    let ours = r.models[row_key(row)][h]
+                        .as_ref()
+                        .and_then(|c| c.errors.rmse()[q]);
+                    let paper = row.paper(h).map(|p| p[q]);
+                    match (ours, paper) {
+                        (None, None) => "-".to_string(),
+                        (o, p) => format!("{} ({})", f2(o), f2(p)),
+                    }
+                });
                 let _ = writeln!(s, "| {} | {v} | {cells} |", row.label());
             }
         }
@@ -134,14 +141,11 @@ pub fn markdown(r: &Report, scene_files: &[(String, String)]) -> String {
         "|---".repeat(1 + HORIZONS.len())
     );
     for row in Row::ALL {
-        let cells = (0..HORIZONS.len())
-            .map(|h| {
-                r.models[row_key(row)][h].as_ref().map_or("-".into(), |c| {
-                    format!("{} ({})", c.cases, c.cases_with_reference)
-                })
+        let cells = per_horizon(|h| {
+            r.models[row_key(row)][h].as_ref().map_or("-".into(), |c| {
+                format!("{} ({})", c.cases, c.cases_with_reference)
             })
-            .collect::<Vec<_>>()
-            .join(" | ");
+        });
         let _ = writeln!(s, "| {} | {cells} |", row.label());
     }
     s.push('\n');
@@ -163,10 +167,11 @@ pub fn markdown(r: &Report, scene_files: &[(String, String)]) -> String {
         for g in ["keep", "yield", "pass"] {
             for b in Baseline::ALL {
                 let key = b.key();
-                let cells = (0..HORIZONS.len())
-                    .map(|h| f2(r.baselines[key][g][h].as_ref().and_then(|c| c.rmse()[q])))
-                    .collect::<Vec<_>>()
-                    .join(" | ");
+                let cells = per_horizon(|h| {
+                    f2(r.baselines[key][g][h]
+                        .as_ref()
+                        .and_then(|c| c.errors.rmse()[q]))
+                });
                 let _ = writeln!(s, "| {g} | {} | {cells} |", b.label());
             }
             let ours_row = match g {
@@ -174,14 +179,11 @@ pub fn markdown(r: &Report, scene_files: &[(String, String)]) -> String {
                 "yield" => Row::Yield,
                 _ => Row::Pass,
             };
-            let cells = (0..HORIZONS.len())
-                .map(|h| {
-                    f2(r.models[row_key(ours_row)][h]
-                        .as_ref()
-                        .and_then(|c| c.rmse()[q]))
-                })
-                .collect::<Vec<_>>()
-                .join(" | ");
+            let cells = per_horizon(|h| {
+                f2(r.models[row_key(ours_row)][h]
+                    .as_ref()
+                    .and_then(|c| c.errors.rmse()[q]))
+            });
             let _ = writeln!(s, "| {g} | **ours ({})** | {cells} |", ours_row.label());
         }
         s.push('\n');
