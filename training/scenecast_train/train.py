@@ -73,6 +73,23 @@ def fit(name, step_fn, eval_fn, params, n_train, args, rng, max_epochs):
     return history
 
 
+def step_and_evaluate(model, loss_of, fi, vi):
+    """The training step on a batch of fit rows and the validation loss, from a per-row loss."""
+
+    def step(b):
+        model.train()
+        return loss_of(fi[b]).mean()
+
+    def evaluate():
+        if len(vi) == 0:
+            return 0.0
+        model.eval()
+        with torch.no_grad():
+            return float(loss_of(vi).mean())
+
+    return step, evaluate
+
+
 def t(x, dtype=torch.float32):
     return torch.as_tensor(x, dtype=dtype)
 
@@ -94,20 +111,10 @@ def train_simp(root, args, rng):
     w2 = float(max(abs(nll0.mean()), 0.1) / max(ce0.mean(), 1e-3))
     log(f"[simp] {len(fi)} fit rows, {len(vi)} validation rows; W1 = {w1}, W2 = {w2:.3f}")
 
-    def step(b):
-        model.train()
-        rows = fi[b]
-        loss, _, _ = simp_loss(model(X[rows]), Mk[rows], A[rows], Y[rows], args.components, w1, w2)
-        return loss.mean()
+    def loss_of(rows):
+        return simp_loss(model(X[rows]), Mk[rows], A[rows], Y[rows], args.components, w1, w2)[0]
 
-    def evaluate():
-        if len(vi) == 0:
-            return 0.0
-        model.eval()
-        with torch.no_grad():
-            loss, _, _ = simp_loss(model(X[vi]), Mk[vi], A[vi], Y[vi], args.components, w1, w2)
-        return float(loss.mean())
-
+    step, evaluate = step_and_evaluate(model, loss_of, fi, vi)
     history = fit("simp", step, evaluate, model.parameters, len(fi), args, rng, args.max_epochs)
     model.eval()
     export = SimpExport(model, x_mean, x_std, y_mean, y_std).eval()
@@ -148,21 +155,11 @@ def train_cvae(root, name, args, rng):
     fi, vi = np.flatnonzero(fit_rows), np.flatnonzero(val_rows)
     log(f"[{name}] {len(fi)} fit rows, {len(vi)} validation rows")
 
-    def step(b):
-        model.train()
-        rows = fi[b]
+    def loss_of(rows):
         recon, mu, logvar = model(C[rows], Act[rows])
-        loss, _, _ = cvae_loss(recon, Act[rows], mu, logvar)
-        return loss.mean()
+        return cvae_loss(recon, Act[rows], mu, logvar)[0]
 
-    def evaluate():
-        if len(vi) == 0:
-            return 0.0
-        model.eval()
-        with torch.no_grad():
-            recon, mu, logvar = model(C[vi], Act[vi])
-            return float(cvae_loss(recon, Act[vi], mu, logvar)[0].mean())
-
+    step, evaluate = step_and_evaluate(model, loss_of, fi, vi)
     history = fit(name, step, evaluate, model.parameters, len(fi), args, rng, args.cvae_epochs)
     model.eval()
     export = DecoderExport(model, c_mean, c_std, a_mean, a_std).eval()
