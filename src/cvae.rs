@@ -30,7 +30,7 @@ impl Decoder {
         }
         let model = OnnxModel::load(
             &dir.join(&spec.file),
-            &[(&spec.cond_input, cond_len), (&spec.z_input, N_LATENT)],
+            &[(&spec.input, cond_len + N_LATENT)],
             &spec.output,
             N_ACTION,
         )?;
@@ -46,9 +46,14 @@ impl Decoder {
         self.kind
     }
 
-    /// Length of the condition rows.
+    /// Length of the condition part of an input row.
     pub fn cond_len(&self) -> usize {
         self.cond_len
+    }
+
+    /// Length of an input row: the condition, then z.
+    pub fn row_len(&self) -> usize {
+        self.cond_len + N_LATENT
     }
 
     /// A reusable session (one tract state) for a worker.
@@ -67,8 +72,9 @@ pub struct DecoderSession<'a> {
 }
 
 impl DecoderSession<'_> {
-    /// Decodes `n` actions from `n` condition rows and `n` latent rows (row-major).
-    pub fn decode(&mut self, n: usize, cond: &[f32], z: &[f32]) -> Result<Vec<f32>> {
-        self.decoder.model.run(&mut self.state, n, &[cond, z])
+    /// Decodes `n` actions from `n` input rows of [`Decoder::row_len`] values (row-major:
+    /// condition, then z).
+    pub fn decode(&mut self, n: usize, rows: &[f32]) -> Result<Vec<f32>> {
+        self.decoder.model.run(&mut self.state, n, &[rows])
     }
 }

@@ -90,15 +90,6 @@ fn node(op: &str, inputs: &[&str], output: &str, attrs: Vec<pb::AttributeProto>)
     }
 }
 
-fn int_attr(name: &str, v: i64) -> pb::AttributeProto {
-    pb::AttributeProto {
-        name: name.into(),
-        r#type: 2,
-        i: v,
-        ..Default::default()
-    }
-}
-
 /// A graph under construction: nodes, initializers, and a name counter.
 struct Builder {
     nodes: Vec<pb::NodeProto>,
@@ -239,7 +230,7 @@ fn simp_model(spec: &GenSpec) -> Vec<u8> {
     )
 }
 
-/// Decoder: normalise condition -> concat z -> 2 x (dense 128, tanh) -> dense -> action scale.
+/// Decoder: [condition, z] normalised -> 2 x (dense 128, tanh) -> dense -> action scale.
 fn decoder_model(spec: &GenSpec, kind: MotionModel, seed: u64) -> Vec<u8> {
     let mut b = Builder {
         nodes: vec![],
@@ -258,14 +249,12 @@ fn decoder_model(spec: &GenSpec, kind: MotionModel, seed: u64) -> Vec<u8> {
             _ => (0.5, 0.5),
         })
         .unzip();
-    let c = b.normalise("cond", "cond", mean, std);
-    b.nodes.push(node(
-        "Concat",
-        &[&c, "z"],
-        "joined",
-        vec![int_attr("axis", 1)],
-    ));
-    let mut x = "joined".to_string();
+    // One input row: the condition, then z (which is already standard normal).
+    let (mut mean, mut std) = (mean, std);
+    mean.extend([0.0; N_LATENT]);
+    std.extend([1.0; N_LATENT]);
+    let c = b.normalise("cond_z", "cond_z", mean, std);
+    let mut x = c.clone();
     let mut width = names.len() + N_LATENT;
     for l in 0..2 {
         let d = b.dense(
@@ -290,15 +279,16 @@ fn decoder_model(spec: &GenSpec, kind: MotionModel, seed: u64) -> Vec<u8> {
     let scaled = b.op("Mul", &[&raw, &s], "action.scaled");
     // A fixed linear path from the normalised condition steers P towards the reference's lane
     // (entry 2 is x_ref - x_pred), so untrained lane changes still go the right way.
-    let mut skip = vec![0.0f32; names.len() * N_ACTION];
+    let row = names.len() + N_LATENT;
+    let mut skip = vec![0.0f32; row * N_ACTION];
     skip[2 * N_ACTION] = dx_bias;
-    let w = b.constant("skip.weight", &[names.len(), N_ACTION], skip);
+    let w = b.constant("skip.weight", &[row, N_ACTION], skip);
     let zero = b.constant("skip.bias", &[N_ACTION], vec![0.0; N_ACTION]);
     b.nodes.push(node("Gemm", &[&c, &w, &zero], "skip", vec![]));
     b.op("Add", &[&scaled, "skip"], "action");
     b.finish(
         kind.name(),
-        vec![value_info("cond", names.len()), value_info("z", N_LATENT)],
+        vec![value_info("cond_z", names.len() + N_LATENT)],
         value_info("action", N_ACTION),
     )
 }
@@ -326,8 +316,7 @@ pub fn write_models(dir: &Path, spec: &GenSpec) -> Result<()> {
             kind.name().to_string(),
             DecoderSpec {
                 file,
-                cond_input: "cond".into(),
-                z_input: "z".into(),
+                input: "cond_z".into(),
                 output: "action".into(),
                 condition_names: features::condition_names(kind),
                 latent_dim: N_LATENT,

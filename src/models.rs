@@ -35,10 +35,10 @@ pub struct SimpSpec {
 pub struct DecoderSpec {
     /// ONNX file, relative to the model directory.
     pub file: String,
-    /// Condition input name (shape [N, condition_len]).
-    pub cond_input: String,
-    /// Latent input name (shape [N, latent_dim]).
-    pub z_input: String,
+    /// The one input's name: shape [N, condition_len + latent_dim], each row the condition
+    /// followed by z. One input rather than two: tract splits a Concat feeding a Gemm into two
+    /// matrix products and an unfused Add, which made every decoder call ~30 % slower.
+    pub input: String,
     /// Action output name (shape [N, 4]).
     pub output: String,
     /// Names of the condition entries, as written by `features::condition_names`.

@@ -12,7 +12,7 @@
 use crate::areas::{Agent, InsertionArea, MotionModel};
 use crate::cvae::Decoder;
 use crate::error::Result;
-use crate::features::{self, JointState, N_ACTION, N_LATENT, Observed};
+use crate::features::{self, JointState, N_ACTION, Observed};
 use crate::gmm::{Gmm1, Gmm2};
 use crate::kinematics::{self, Footprints, Limits};
 use rand::{Rng, SeedableRng};
@@ -292,6 +292,7 @@ pub fn sample_group(
 ) -> Result<Vec<AreaSamples>> {
     let model = decoder.kind();
     let cl = decoder.cond_len();
+    let rl = decoder.row_len();
     let mut session = decoder.session()?;
     let mut runs: Vec<TaskRun> = tasks
         .iter()
@@ -348,8 +349,8 @@ pub fn sample_group(
             .unwrap_or(0);
         // Rows of the combined batch: (task, rollout), task-major.
         let mut rows: Vec<(usize, usize)> = Vec::new();
-        let mut cond: Vec<f32> = Vec::new();
-        let mut z: Vec<f32> = Vec::new();
+        // Decoder input rows: the condition, then z.
+        let mut input: Vec<f32> = Vec::new();
         for j in 0..max_steps {
             let t_now = j as f64 * DT;
             rows.clear();
@@ -360,10 +361,8 @@ pub fn sample_group(
                         .map(|i| (t, i)),
                 );
             }
-            cond.clear();
-            cond.resize(rows.len() * cl, 0.0);
-            z.clear();
-            z.resize(rows.len() * N_LATENT, 0.0);
+            input.clear();
+            input.resize(rows.len() * rl, 0.0);
             for (k, &(t, i)) in rows.iter().enumerate() {
                 let run = &mut runs[t];
                 let observed: [Option<Observed>; 2] = run.task.area.observed.map(|o| {
@@ -373,17 +372,18 @@ pub fn sample_group(
                     })
                 });
                 let r = &run.roll[i];
+                let (cond, z) = input[k * rl..(k + 1) * rl].split_at_mut(cl);
                 features::cvae_condition(
                     model,
                     &r.state,
                     &observed,
                     // Past T (evaluation roll-outs only) the decoder keeps seeing one step left.
                     if r.ttlc > t_now { r.ttlc - t_now } else { DT },
-                    &mut cond[k * cl..(k + 1) * cl],
+                    cond,
                 );
-                draw_z(&mut run.rng, &mut z[k * N_LATENT..(k + 1) * N_LATENT]);
+                draw_z(&mut run.rng, z);
             }
-            let mut actions = session.decode(rows.len(), &cond, &z)?;
+            let mut actions = session.decode(rows.len(), &input)?;
             charge_call(&mut runs, rows.iter().map(|r| r.0));
             let mut next: Vec<Option<JointState>> = vec![None; rows.len()];
             let check =
@@ -407,17 +407,18 @@ pub fn sample_group(
             let mut attempt = 0;
             while !bad.is_empty() && attempt < opts.max_step_redraws {
                 attempt += 1;
-                let mut c2 = Vec::with_capacity(bad.len() * cl);
-                let mut z2 = vec![0f32; bad.len() * N_LATENT];
+                // The same conditions with fresh z.
+                let mut again = vec![0f32; bad.len() * rl];
                 for (r, &k) in bad.iter().enumerate() {
                     let (t, i) = rows[k];
                     let run = &mut runs[t];
                     run.redraws.step += 1;
                     run.roll[i].step_redraws += 1;
-                    c2.extend_from_slice(&cond[k * cl..(k + 1) * cl]);
-                    draw_z(&mut run.rng, &mut z2[r * N_LATENT..(r + 1) * N_LATENT]);
+                    let (cond, z) = again[r * rl..(r + 1) * rl].split_at_mut(cl);
+                    cond.copy_from_slice(&input[k * rl..k * rl + cl]);
+                    draw_z(&mut run.rng, z);
                 }
-                let a2 = session.decode(bad.len(), &c2, &z2)?;
+                let a2 = session.decode(bad.len(), &again)?;
                 charge_call(&mut runs, bad.iter().map(|&k| rows[k].0));
                 for (r, &k) in bad.iter().enumerate() {
                     actions[k * N_ACTION..(k + 1) * N_ACTION]

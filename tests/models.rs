@@ -47,10 +47,10 @@ pub fn check_golden(dir: &Path) -> usize {
                 .into_iter()
                 .find(|m| m.name() == name)
                 .unwrap();
-            let cond: Vec<f32> = rows(&g["inputs"]["cond"]).concat();
-            let z: Vec<f32> = rows(&g["inputs"]["z"]).concat();
+            // Each input row is the condition followed by z.
+            let input: Vec<f32> = rows(&g["inputs"]["cond_z"]).concat();
             let mut s = set.decoder(m).unwrap().session().unwrap();
-            s.decode(want.len(), &cond, &z).unwrap()
+            s.decode(want.len(), &input).unwrap()
         };
         let want: Vec<f32> = want.concat();
         assert_eq!(got.len(), want.len(), "{name}");

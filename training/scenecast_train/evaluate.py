@@ -43,7 +43,7 @@ def main():
             continue
         dec = ReferenceEvaluator(os.path.join(args.models, spec["file"]))
         z = np.random.default_rng(args.seed).standard_normal((len(d["cond"]), LATENT)).astype(np.float32)
-        pred = dec.run(None, {"cond": d["cond"].astype(np.float32), "z": z})[0]
+        pred = dec.run(None, {spec["input"]: np.concatenate([d["cond"].astype(np.float32), z], axis=1)})[0]
         out[name] = {
             "rows": int(len(pred)),
             "prior_sample_rmse": np.sqrt(((pred - d["action"]) ** 2).mean(0)).tolist(),

@@ -100,10 +100,11 @@ class SimpExport(nn.Module):
 
 
 class DecoderExport(nn.Module):
-    """What the service runs: raw condition and z in, raw action out. The condition's and the
-    action's normalisation are folded into the first and the last layer, so the exported graph
-    is Concat, Gemm, Tanh, Gemm, Tanh, Gemm: element-wise ops on narrow tensors cost the
-    runtime more than their arithmetic (about 5 % of serving time with tract)."""
+    """What the service runs: one input row [raw condition, z] in, raw action out. The
+    condition's and the action's normalisation are folded into the first and the last layer,
+    so the exported graph is Gemm, Tanh, Gemm, Tanh, Gemm: element-wise ops on narrow tensors
+    cost the runtime more than their arithmetic (about 5 % of serving time with tract), and
+    tract turns a Concat feeding a Gemm into two products and an unfused Add (about 30 %)."""
 
     def __init__(self, cvae, c_mean, c_std, a_mean, a_std):
         super().__init__()
@@ -121,5 +122,5 @@ class DecoderExport(nn.Module):
             last.bias.copy_((last.bias.double() * a_std + a_mean).float())
         self.decoder = dec
 
-    def forward(self, cond, z):
-        return self.decoder(torch.cat([cond, z], dim=1))
+    def forward(self, cond_z):
+        return self.decoder(cond_z)

@@ -169,7 +169,8 @@ def train_cvae(root, name, args, rng):
             Ct, At = t((te["cond"] - c_mean) / c_std), t((te["action"] - a_mean) / a_std)
             recon, _, _ = model(Ct, At)
             raw = recon * t(a_std) + t(a_mean)
-            prior = export(t(te["cond"]), torch.randn(len(Ct), LATENT, generator=torch.Generator().manual_seed(args.seed)))
+            z = torch.randn(len(Ct), LATENT, generator=torch.Generator().manual_seed(args.seed))
+            prior = export(torch.cat([t(te["cond"]), z], dim=1))
         truth = t(te["action"])
         metrics = {
             "rows": len(truth),
@@ -223,11 +224,12 @@ def main():
         dec, info, te = train_cvae(args.data, name, args, rng)
         n_cond = len(summary["condition_names"][name])
         file = f"{name}_decoder.onnx"
-        export_onnx(dec, (torch.zeros(2, n_cond), torch.zeros(2, LATENT)), os.path.join(args.out, file), ["cond", "z"], "action")
+        # One input row per sample: the condition, then z.
+        export_onnx(dec, (torch.zeros(2, n_cond + LATENT),), os.path.join(args.out, file), ["cond_z"], "action")
         cond = te["cond"][:8] if len(te["cond"]) >= 8 else data.cvae(args.data, name, "train")["cond"][:8]
         z = torch.randn(len(cond), LATENT, generator=torch.Generator().manual_seed(args.seed))
-        gold[name] = golden(dec, (t(cond), z), ["cond", "z"], "action")
-        decoders[name] = {"file": file, "cond_input": "cond", "z_input": "z", "output": "action",
+        gold[name] = golden(dec, (torch.cat([t(cond), z], dim=1),), ["cond_z"], "action")
+        decoders[name] = {"file": file, "input": "cond_z", "output": "action",
                           "condition_names": summary["condition_names"][name], "latent_dim": LATENT}
         training[name] = info
     for name, g in gold.items():
