@@ -265,7 +265,9 @@ impl Gmm1 {
             .sqrt()
     }
 
-    /// The q-quantile (0 < q < 1), by bisection on the CDF to 1e-9 of the spread.
+    /// The q-quantile (0 < q < 1): Newton steps on the CDF, kept inside a bracket that
+    /// bisection shrinks whenever a step would leave it, to 1e-9 of the spread. Every response
+    /// carries hundreds of quantiles, and plain bisection spent ~45 CDF evaluations on each.
     pub fn quantile(&self, q: f64) -> f64 {
         let lo0 = self
             .components
@@ -277,19 +279,29 @@ impl Gmm1 {
             .iter()
             .map(|c| c.mu + 10.0 * c.sigma)
             .fold(f64::NEG_INFINITY, f64::max);
+        let tol = 1e-9 * (hi0 - lo0).max(1e-12);
         let (mut lo, mut hi) = (lo0, hi0);
+        let mut x = self.mean().clamp(lo, hi);
         for _ in 0..100 {
-            let mid = 0.5 * (lo + hi);
-            if self.cdf(mid) < q {
-                lo = mid;
+            let f = self.cdf(x) - q;
+            if f < 0.0 {
+                lo = x;
             } else {
-                hi = mid;
+                hi = x;
             }
-            if hi - lo < 1e-9 * (hi0 - lo0).max(1e-12) {
+            let newton = x - f / self.density(x);
+            let next = if newton.is_finite() && newton > lo && newton < hi {
+                newton
+            } else {
+                0.5 * (lo + hi)
+            };
+            let step = (next - x).abs();
+            x = next;
+            if step < tol || hi - lo < tol {
                 break;
             }
         }
-        0.5 * (lo + hi)
+        x
     }
 
     /// Draws one value.
@@ -399,6 +411,39 @@ mod tests {
         // 1-D sampling of the marginal.
         let mt1 = (0..n).map(|_| g.marginal_t().sample(&mut rng)).sum::<f64>() / n as f64;
         assert!((mt1 - g.marginal_t().mean()).abs() < 0.01);
+    }
+
+    #[test]
+    fn quantile_of_separated_modes_matches_bisection() {
+        // Two narrow modes 20 sigma apart: the density between them is ~0, where a bare Newton
+        // step would fly off; the bracket must hold it.
+        let g = Gmm1 {
+            components: vec![
+                Component1 {
+                    alpha: 0.4,
+                    mu: -10.0,
+                    sigma: 0.5,
+                },
+                Component1 {
+                    alpha: 0.6,
+                    mu: 10.0,
+                    sigma: 0.5,
+                },
+            ],
+        };
+        for q in [1e-6, 0.1, 0.3999, 0.4, 0.4001, 0.5, 0.9, 1.0 - 1e-6] {
+            let (mut lo, mut hi) = (-50.0, 50.0);
+            for _ in 0..200 {
+                let mid = 0.5 * (lo + hi);
+                if g.cdf(mid) < q {
+                    lo = mid;
+                } else {
+                    hi = mid;
+                }
+            }
+            let x = g.quantile(q);
+            assert!((x - lo).abs() < 1e-6, "q {q}: {x} vs bisection {lo}");
+        }
     }
 
     #[test]

@@ -5,14 +5,15 @@ use crate::api::{
     AreaPrediction, Distribution1, Field, OutputOptions, PredictResponse, Reference, Sample,
     TargetPrediction, Track, ValidRequest,
 };
-use crate::areas::{self, Agent, InsertionArea, N_AREAS, Neighbours};
+use crate::areas::{self, Agent, InsertionArea, MotionModel, N_AREAS, Neighbours};
 use crate::error::{Error, Result};
 use crate::features::{self, SCHEMA_VERSION};
 use crate::models::ModelSet;
 use crate::sampler::{self, AreaSamples, AreaTask, DT, Redraws, Trajectory};
 use crate::simp::SimpOutput;
 use rayon::prelude::*;
-use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 /// Most samples whose rows share one decoder call; past ~128 rows the cost per row is flat,
@@ -116,65 +117,103 @@ impl Predictor {
                 g.push((t, a));
             }
         }
-        let results: Vec<Result<Vec<AreaSamples>>> = self.pool.install(|| {
-            groups
-                .par_iter()
-                .map(|group| {
-                    let (t0, a0) = group[0];
-                    let decoder = self.models.decoder(plans[t0].areas[a0].area.model())?;
-                    let group_tasks: Vec<AreaTask> = group
-                        .iter()
-                        .map(|&(t, a)| {
-                            let plan = &plans[t];
-                            AreaTask {
-                                area: &plan.areas[a],
-                                gmm: &plan.simp.gmms[a],
-                                pred: plan.pred,
-                                n: plan.n[a],
-                                horizon_steps: req.horizon_steps,
-                                length: sampler::RolloutLength::UntilTtlc,
-                                seed: sampler::task_seed(req.seed, t, a),
-                            }
-                        })
-                        .collect();
-                    sampler::sample_group(&group_tasks, decoder, &req.sampler)
+        // Longest groups first, each worker taking the next one when it is free (greedy
+        // longest-processing-time): the keep group of a single target, which rolls out the whole
+        // horizon, starts at once instead of queueing behind short lane-change groups.
+        let cost = |g: &Vec<(usize, usize)>| -> f64 {
+            g.iter()
+                .map(|&(t, a)| expected_rows(&plans[t], a, req.horizon_steps))
+                .sum()
+        };
+        let mut order: Vec<usize> = (0..groups.len()).collect();
+        order.sort_by(|&i, &j| {
+            cost(&groups[j])
+                .total_cmp(&cost(&groups[i]))
+                .then(i.cmp(&j))
+        });
+        let next = AtomicUsize::new(0);
+        let results: Vec<Mutex<Option<Result<Vec<AreaSamples>>>>> =
+            groups.iter().map(|_| Mutex::new(None)).collect();
+        let run_group = |group: &[(usize, usize)]| -> Result<Vec<AreaSamples>> {
+            let (t0, a0) = group[0];
+            let decoder = self.models.decoder(plans[t0].areas[a0].area.model())?;
+            let group_tasks: Vec<AreaTask> = group
+                .iter()
+                .map(|&(t, a)| {
+                    let plan = &plans[t];
+                    AreaTask {
+                        area: &plan.areas[a],
+                        gmm: &plan.simp.gmms[a],
+                        pred: plan.pred,
+                        n: plan.n[a],
+                        horizon_steps: req.horizon_steps,
+                        length: sampler::RolloutLength::UntilTtlc,
+                        seed: sampler::task_seed(req.seed, t, a),
+                    }
                 })
-                .collect()
+                .collect();
+            sampler::sample_group(&group_tasks, decoder, &req.sampler)
+        };
+        let drain = || {
+            while let Some(&g) = order.get(next.fetch_add(1, Ordering::Relaxed)) {
+                let r = run_group(&groups[g]);
+                if let Ok(mut slot) = results[g].lock() {
+                    *slot = Some(r);
+                }
+            }
+        };
+        // One drainer per worker; a drainer that starts after the queue is empty returns at
+        // once, so a request never waits for a worker busy with another request.
+        self.pool.scope(|s| {
+            for _ in 0..self.pool.current_num_threads().min(groups.len()) {
+                s.spawn(|_| drain());
+            }
         });
         let mut sampled: Vec<Vec<Option<AreaSamples>>> = plans
             .iter()
             .map(|_| (0..N_AREAS).map(|_| None).collect())
             .collect();
-        for (group, r) in groups.iter().zip(results) {
+        for (group, slot) in groups.iter().zip(results) {
+            let r = slot
+                .into_inner()
+                .ok()
+                .flatten()
+                .ok_or_else(|| Error::Inference("a sampling worker stopped".into()))?;
             for (&(t, a), s) in group.iter().zip(r?) {
                 sampled[t][a] = Some(s);
             }
         }
 
+        // Responses carry up to hundreds of thousands of numbers: targets are assembled in
+        // parallel too.
+        let predictions: Vec<TargetPrediction> = self.pool.install(|| {
+            plans
+                .par_iter()
+                .zip(sampled)
+                .map(|(plan, samples)| {
+                    let mut redraws = Redraws::default();
+                    let areas = (0..N_AREAS)
+                        .map(|a| {
+                            let s = samples[a].as_ref();
+                            if let Some(s) = s {
+                                redraws.add(&s.redraws);
+                            }
+                            area_prediction(plan, a, s, &req.output)
+                        })
+                        .collect();
+                    TargetPrediction {
+                        id: plan.id,
+                        lane: plan.lane,
+                        areas,
+                        redraws,
+                    }
+                })
+                .collect()
+        });
         let mut total = Redraws::default();
-        let predictions = plans
-            .iter()
-            .zip(sampled)
-            .map(|(plan, samples)| {
-                let mut target_redraws = Redraws::default();
-                let areas = (0..N_AREAS)
-                    .map(|a| {
-                        let s = samples[a].as_ref();
-                        if let Some(s) = s {
-                            target_redraws.add(&s.redraws);
-                        }
-                        area_prediction(plan, a, s, &req.output)
-                    })
-                    .collect();
-                total.add(&target_redraws);
-                TargetPrediction {
-                    id: plan.id,
-                    lane: plan.lane,
-                    areas,
-                    redraws: target_redraws,
-                }
-            })
-            .collect();
+        for p in &predictions {
+            total.add(&p.redraws);
+        }
         Ok(PredictResponse {
             model_version: self.models.manifest.model_version.clone(),
             schema_version: SCHEMA_VERSION,
@@ -187,6 +226,17 @@ impl Predictor {
             compute_ms: started.elapsed().as_secs_f64() * 1e3,
         })
     }
+}
+
+/// Decoder rows a task is expected to cost: its samples times the steps each rolls out (the
+/// whole horizon for keep, the mean TTLC within the horizon for a lane change).
+fn expected_rows(plan: &TargetPlan, a: usize, horizon_steps: usize) -> f64 {
+    let steps = if plan.areas[a].area.model() == MotionModel::Keep {
+        horizon_steps as f64
+    } else {
+        (plan.simp.gmms[a].marginal_t().mean() / DT).clamp(1.0, horizon_steps as f64)
+    };
+    plan.n[a] as f64 * steps
 }
 
 fn area_prediction(
