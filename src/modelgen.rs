@@ -238,7 +238,7 @@ fn decoder_model(spec: &GenSpec, kind: MotionModel, seed: u64) -> Vec<u8> {
         rng: ChaCha8Rng::seed_from_u64(seed),
     };
     let names = features::condition_names(kind);
-    let (mean, std): (Vec<f32>, Vec<f32>) = names
+    let (mut mean, mut std): (Vec<f32>, Vec<f32>) = names
         .iter()
         .map(|n| match n.as_str() {
             "v_pred" | "v_ref" => (15.0, 8.0),
@@ -250,7 +250,6 @@ fn decoder_model(spec: &GenSpec, kind: MotionModel, seed: u64) -> Vec<u8> {
         })
         .unzip();
     // One input row: the condition, then z (which is already standard normal).
-    let (mut mean, mut std) = (mean, std);
     mean.extend([0.0; N_LATENT]);
     std.extend([1.0; N_LATENT]);
     let c = b.normalise("cond_z", "cond_z", mean, std);

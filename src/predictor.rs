@@ -120,17 +120,16 @@ impl Predictor {
         // Longest groups first, each worker taking the next one when it is free (greedy
         // longest-processing-time): the keep group of a single target, which rolls out the whole
         // horizon, starts at once instead of queueing behind short lane-change groups.
-        let cost = |g: &Vec<(usize, usize)>| -> f64 {
-            g.iter()
-                .map(|&(t, a)| expected_rows(&plans[t], a, req.horizon_steps))
-                .sum()
-        };
+        let cost: Vec<f64> = groups
+            .iter()
+            .map(|g| {
+                g.iter()
+                    .map(|&(t, a)| expected_rows(&plans[t], a, req.horizon_steps))
+                    .sum()
+            })
+            .collect();
         let mut order: Vec<usize> = (0..groups.len()).collect();
-        order.sort_by(|&i, &j| {
-            cost(&groups[j])
-                .total_cmp(&cost(&groups[i]))
-                .then(i.cmp(&j))
-        });
+        order.sort_by(|&i, &j| cost[j].total_cmp(&cost[i]).then(i.cmp(&j)));
         let next = AtomicUsize::new(0);
         let results: Vec<Mutex<Option<Result<Vec<AreaSamples>>>>> =
             groups.iter().map(|_| Mutex::new(None)).collect();
