@@ -16,8 +16,9 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
-/// Most samples whose rows share one decoder call; past ~128 rows the cost per row is flat,
-/// and smaller groups spread a request over the workers.
+/// Most samples whose rows share one decoder call. Measured on 16 targets: 256 beats 128
+/// (more calls, each with tract's fixed cost) and 512 or 1,024 (fewer groups to balance over
+/// the workers).
 const GROUP_ROWS: usize = 256;
 
 /// Loaded models plus the worker pool that samples with them.
