@@ -77,4 +77,11 @@ impl DecoderSession<'_> {
     pub fn decode(&mut self, n: usize, rows: &[f32]) -> Result<Vec<f32>> {
         self.decoder.model.run(&mut self.state, n, &[rows])
     }
+
+    /// As [`DecoderSession::decode`], into a buffer the caller reuses step after step.
+    pub fn decode_into(&mut self, n: usize, rows: &[f32], actions: &mut Vec<f32>) -> Result<()> {
+        self.decoder
+            .model
+            .run_into(&mut self.state, n, &[rows], actions)
+    }
 }

@@ -36,6 +36,20 @@ impl Component2 {
         Matrix2::new(ss * ss, self.rho * ss * st, self.rho * ss * st, st * st)
     }
 
+    /// Mean and standard deviation of y_s given y_t under this component alone.
+    fn conditional_s(&self, yt: f64) -> (f64, f64) {
+        (
+            self.mu[0] + self.rho * self.sigma[0] / self.sigma[1] * (yt - self.mu[1]),
+            self.sigma[0] * (1.0 - self.rho * self.rho).sqrt(),
+        )
+    }
+
+    /// Density of y_s given y_t under this component alone.
+    fn conditional_pdf_s(&self, ys: f64, yt: f64) -> f64 {
+        let (mu, sigma) = self.conditional_s(yt);
+        normal_pdf(ys, mu, sigma)
+    }
+
     /// Density at (ys, yt), closed form of the bivariate normal.
     pub fn density(&self, ys: f64, yt: f64) -> f64 {
         let [ss, st] = self.sigma;
@@ -180,13 +194,37 @@ impl Gmm2 {
                 .components
                 .iter()
                 .zip(w)
-                .map(|(c, alpha)| Component1 {
-                    alpha,
-                    mu: c.mu[0] + c.rho * c.sigma[0] / c.sigma[1] * (t - c.mu[1]),
-                    sigma: c.sigma[0] * (1.0 - c.rho * c.rho).sqrt(),
+                .map(|(c, alpha)| {
+                    let (mu, sigma) = c.conditional_s(t);
+                    Component1 { alpha, mu, sigma }
                 })
                 .collect(),
         }
+    }
+
+    /// `conditional_s_given_t(t).density(s)` without building the conditional mixture: the
+    /// sampler's final-state check runs it once per trajectory.
+    pub fn conditional_density_s_given_t(&self, s: f64, t: f64) -> f64 {
+        let mut total = 0.0;
+        let mut weighted = 0.0;
+        for c in &self.components {
+            let w = c.alpha * normal_pdf(t, c.mu[1], c.sigma[1]);
+            total += w;
+            weighted += w * c.conditional_pdf_s(s, t);
+        }
+        if total > 0.0 && total.is_finite() {
+            return weighted / total;
+        }
+        // As in conditional_s_given_t: the component nearest to t in standard units.
+        self.components
+            .iter()
+            .min_by(|a, b| {
+                ((t - a.mu[1]) / a.sigma[1])
+                    .abs()
+                    .total_cmp(&((t - b.mu[1]) / b.sigma[1]).abs())
+            })
+            .map(|c| c.conditional_pdf_s(s, t))
+            .unwrap_or(0.0)
     }
 
     /// Mean vector and covariance of the whole mixture.
@@ -392,6 +430,22 @@ mod tests {
             for &s in &[-10.0, 0.0, 6.0] {
                 let want = g.density(s, t) / pt;
                 assert!((c.density(s) - want).abs() < 1e-12, "t={t} s={s}");
+            }
+        }
+    }
+
+    #[test]
+    fn conditional_density_matches_the_conditional_mixture() {
+        let g = two_component();
+        // Inside the mixture, and far enough out that every weight underflows (the fallback).
+        for &t in &[1.0, 2.7, 4.5, 1e4, -1e4] {
+            let c = g.conditional_s_given_t(t);
+            for &s in &[-10.0, 0.0, 6.0] {
+                let (a, b) = (g.conditional_density_s_given_t(s, t), c.density(s));
+                assert!(
+                    (a - b).abs() <= 1e-12 * b.abs().max(1e-300),
+                    "t={t} s={s}: {a} vs {b}"
+                );
             }
         }
     }

@@ -117,6 +117,26 @@ impl Manifest {
     }
 }
 
+/// Clears the upper halves of the vector registers, which tract's AVX-512 kernels leave dirty.
+/// Until they are cleared every legacy-SSE instruction that follows pays for the mixed state:
+/// measured here, the sampler's final-state check (a few `exp` per trajectory) ran 8 times
+/// slower straight after a decoder call.
+fn clear_upper_vector_state() {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx") {
+            // SAFETY: the CPU has AVX, checked just above.
+            unsafe { zeroupper() }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+unsafe fn zeroupper() {
+    std::arch::x86_64::_mm256_zeroupper();
+}
+
 /// A loaded, optimised ONNX graph; shared by all workers.
 #[derive(Debug, Clone)]
 pub struct OnnxModel {
@@ -203,13 +223,28 @@ impl OnnxModel {
         n: usize,
         inputs: &[&[f32]],
     ) -> Result<Vec<f32>> {
+        let mut out = Vec::new();
+        self.run_into(state, n, inputs, &mut out)?;
+        Ok(out)
+    }
+
+    /// As [`OnnxModel::run`], writing the `n * output_width` outputs into `out` (replacing its
+    /// contents) so that a caller running step after step reuses one buffer.
+    pub fn run_into(
+        &self,
+        state: &mut TypedSimpleState,
+        n: usize,
+        inputs: &[&[f32]],
+        out: &mut Vec<f32>,
+    ) -> Result<()> {
         let mut tv: TVec<TValue> = tvec![];
         for (data, &w) in inputs.iter().zip(&self.input_widths) {
             debug_assert_eq!(data.len(), n * w);
             tv.push(Tensor::from_shape(&[n, w], data)?.into());
         }
-        let out = state.run(tv)?;
-        let plain = out[0].try_as_plain_ram()?;
+        let result = state.run(tv)?;
+        clear_upper_vector_state();
+        let plain = result[0].try_as_plain_ram()?;
         let view = plain.as_slice::<f32>()?;
         if view.len() != n * self.output_width {
             return Err(Error::Inference(format!(
@@ -218,7 +253,9 @@ impl OnnxModel {
                 n * self.output_width
             )));
         }
-        Ok(view.to_vec())
+        out.clear();
+        out.extend_from_slice(view);
+        Ok(())
     }
 
     /// Width of the output rows.

@@ -9,9 +9,8 @@ use crate::areas::{self, Agent, InsertionArea, MotionModel, N_AREAS, Neighbours}
 use crate::error::{Error, Result};
 use crate::features::{self, SCHEMA_VERSION};
 use crate::models::ModelSet;
-use crate::sampler::{self, AreaSamples, AreaTask, DT, Redraws, Trajectory};
+use crate::sampler::{self, AreaSamples, AreaTask, DT, Redraws, StepSummary, Trajectory};
 use crate::simp::SimpOutput;
-use rayon::prelude::*;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
@@ -131,10 +130,20 @@ impl Predictor {
             .collect();
         let mut order: Vec<usize> = (0..groups.len()).collect();
         order.sort_by(|&i, &j| cost[j].total_cmp(&cost[i]).then(i.cmp(&j)));
+        // The queue: the groups longest first, then one job per target describing its areas
+        // (distributions, quantiles), which needs no samples and fills the gap while the last
+        // groups finish.
+        let jobs: Vec<Job> = order
+            .iter()
+            .map(|&g| Job::Group(g))
+            .chain((0..plans.len()).map(Job::Describe))
+            .collect();
         let next = AtomicUsize::new(0);
-        let results: Vec<Mutex<Option<Result<Vec<AreaSamples>>>>> =
+        let group_out: Vec<Mutex<Option<Result<Vec<SampledArea>>>>> =
             groups.iter().map(|_| Mutex::new(None)).collect();
-        let run_group = |group: &[(usize, usize)]| -> Result<Vec<AreaSamples>> {
+        let described: Vec<Mutex<Option<Vec<AreaPrediction>>>> =
+            plans.iter().map(|_| Mutex::new(None)).collect();
+        let run_group = |group: &[(usize, usize)]| -> Result<Vec<SampledArea>> {
             let (t0, a0) = group[0];
             let decoder = self.models.decoder(plans[t0].areas[a0].area.model())?;
             let group_tasks: Vec<AreaTask> = group
@@ -152,64 +161,71 @@ impl Predictor {
                     }
                 })
                 .collect();
-            sampler::sample_group(&group_tasks, decoder, &req.sampler)
+            // The response parts made of the samples are built here, on the worker, so that
+            // they are balanced with the sampling rather than left to a serial tail.
+            Ok(sampler::sample_group(&group_tasks, decoder, &req.sampler)?
+                .iter()
+                .map(|s| sampled_area(Some(s), &req.output))
+                .collect())
         };
         let drain = || {
-            while let Some(&g) = order.get(next.fetch_add(1, Ordering::Relaxed)) {
-                let r = run_group(&groups[g]);
-                if let Ok(mut slot) = results[g].lock() {
-                    *slot = Some(r);
+            while let Some(job) = jobs.get(next.fetch_add(1, Ordering::Relaxed)) {
+                match *job {
+                    Job::Group(g) => {
+                        let r = run_group(&groups[g]);
+                        if let Ok(mut slot) = group_out[g].lock() {
+                            *slot = Some(r);
+                        }
+                    }
+                    Job::Describe(t) => {
+                        let areas = (0..N_AREAS).map(|a| describe_area(&plans[t], a)).collect();
+                        if let Ok(mut slot) = described[t].lock() {
+                            *slot = Some(areas);
+                        }
+                    }
                 }
             }
         };
         // One drainer per worker; a drainer that starts after the queue is empty returns at
         // once, so a request never waits for a worker busy with another request.
         self.pool.scope(|s| {
-            for _ in 0..self.pool.current_num_threads().min(groups.len()) {
+            for _ in 0..self.pool.current_num_threads().min(jobs.len()) {
                 s.spawn(|_| drain());
             }
         });
-        let mut sampled: Vec<Vec<Option<AreaSamples>>> = plans
+        let stopped = || Error::Inference("a sampling worker stopped".into());
+        let mut sampled: Vec<Vec<Option<SampledArea>>> = plans
             .iter()
             .map(|_| (0..N_AREAS).map(|_| None).collect())
             .collect();
-        for (group, slot) in groups.iter().zip(results) {
-            let r = slot
-                .into_inner()
-                .ok()
-                .flatten()
-                .ok_or_else(|| Error::Inference("a sampling worker stopped".into()))?;
+        for (group, slot) in groups.iter().zip(group_out) {
+            let r = slot.into_inner().ok().flatten().ok_or_else(stopped)?;
             for (&(t, a), s) in group.iter().zip(r?) {
                 sampled[t][a] = Some(s);
             }
         }
-
-        // Responses carry up to hundreds of thousands of numbers: targets are assembled in
-        // parallel too.
-        let predictions: Vec<TargetPrediction> = self.pool.install(|| {
-            plans
-                .par_iter()
-                .zip(sampled)
-                .map(|(plan, samples)| {
-                    let mut redraws = Redraws::default();
-                    let areas = (0..N_AREAS)
-                        .map(|a| {
-                            let s = samples[a].as_ref();
-                            if let Some(s) = s {
-                                redraws.add(&s.redraws);
-                            }
-                            area_prediction(plan, a, s, &req.output)
-                        })
-                        .collect();
-                    TargetPrediction {
-                        id: plan.id,
-                        lane: plan.lane,
-                        areas,
-                        redraws,
-                    }
-                })
-                .collect()
-        });
+        let mut predictions = Vec::with_capacity(plans.len());
+        for ((plan, slot), samples) in plans.iter().zip(described).zip(sampled) {
+            let mut areas = slot.into_inner().ok().flatten().ok_or_else(stopped)?;
+            let mut redraws = Redraws::default();
+            for (p, s) in areas.iter_mut().zip(samples) {
+                if !p.exists {
+                    continue;
+                }
+                // An existing area without samples reports empty ones.
+                let s = s.unwrap_or_else(|| sampled_area(None, &req.output));
+                redraws.add(&s.redraws);
+                p.redraws = Some(s.redraws);
+                p.summary = s.summary;
+                p.samples = s.samples;
+            }
+            predictions.push(TargetPrediction {
+                id: plan.id,
+                lane: plan.lane,
+                areas,
+                redraws,
+            });
+        }
         let mut total = Redraws::default();
         for p in &predictions {
             total.add(&p.redraws);
@@ -239,12 +255,42 @@ fn expected_rows(plan: &TargetPlan, a: usize, horizon_steps: usize) -> f64 {
     plan.n[a] as f64 * steps
 }
 
-fn area_prediction(
-    plan: &TargetPlan,
-    a: usize,
-    s: Option<&AreaSamples>,
-    out: &OutputOptions,
-) -> AreaPrediction {
+/// A job of the worker queue.
+#[derive(Clone, Copy)]
+enum Job {
+    /// Sample group `g`.
+    Group(usize),
+    /// Describe the areas of target `t`.
+    Describe(usize),
+}
+
+/// The parts of an area's response made of its samples.
+struct SampledArea {
+    redraws: Redraws,
+    summary: Option<StepSummary>,
+    samples: Option<Vec<Sample>>,
+}
+
+fn sampled_area(s: Option<&AreaSamples>, out: &OutputOptions) -> SampledArea {
+    let samples: &[Trajectory] = s.map(|s| s.samples.as_slice()).unwrap_or(&[]);
+    let keep = out
+        .samples_per_area
+        .unwrap_or(usize::MAX)
+        .min(samples.len());
+    SampledArea {
+        redraws: s.map(|s| s.redraws).unwrap_or_default(),
+        summary: out.summaries.then(|| sampler::summarise(samples)),
+        samples: (out.samples_per_area != Some(0)).then(|| {
+            samples[..keep]
+                .iter()
+                .map(|t| sample_json(t, out))
+                .collect()
+        }),
+    }
+}
+
+/// Everything about an area that does not depend on its samples.
+fn describe_area(plan: &TargetPlan, a: usize) -> AreaPrediction {
     let area = &plan.areas[a];
     let mut p = AreaPrediction {
         area: area.area.number(),
@@ -276,23 +322,6 @@ fn area_prediction(
     p.ttlc = Some(Distribution1::from(&gmm.marginal_t()));
     p.destination = Some(Distribution1::from(&gmm.marginal_s()));
     p.gmm = Some(gmm.components.clone());
-    p.redraws = Some(s.map(|s| s.redraws).unwrap_or_default());
-    let samples: &[Trajectory] = s.map(|s| s.samples.as_slice()).unwrap_or(&[]);
-    if out.summaries {
-        p.summary = Some(sampler::summarise(samples));
-    }
-    let keep = out
-        .samples_per_area
-        .unwrap_or(usize::MAX)
-        .min(samples.len());
-    if out.samples_per_area != Some(0) {
-        p.samples = Some(
-            samples[..keep]
-                .iter()
-                .map(|t| sample_json(t, out))
-                .collect(),
-        );
-    }
     p
 }
 

@@ -315,6 +315,15 @@ pub fn sample_group(
         })
         .collect();
 
+    // Buffers reused by every step of every round. Rows of the combined batch are
+    // (task, rollout), task-major; decoder input rows are the condition, then z.
+    let mut rows: Vec<(usize, usize)> = Vec::new();
+    let mut input: Vec<f32> = Vec::new();
+    let mut actions: Vec<f32> = Vec::new();
+    let mut next: Vec<Option<JointState>> = Vec::new();
+    let mut bad: Vec<usize> = Vec::new();
+    let mut again: Vec<f32> = Vec::new();
+    let mut redrawn: Vec<f32> = Vec::new();
     for round in 0..=opts.max_sample_redraws {
         if runs.iter().all(|r| r.pending.is_empty()) {
             break;
@@ -347,10 +356,6 @@ pub fn sample_group(
             .flat_map(|r| r.roll.iter().map(|x| x.steps))
             .max()
             .unwrap_or(0);
-        // Rows of the combined batch: (task, rollout), task-major.
-        let mut rows: Vec<(usize, usize)> = Vec::new();
-        // Decoder input rows: the condition, then z.
-        let mut input: Vec<f32> = Vec::new();
         for j in 0..max_steps {
             let t_now = j as f64 * DT;
             rows.clear();
@@ -363,14 +368,20 @@ pub fn sample_group(
             }
             input.clear();
             input.resize(rows.len() * rl, 0.0);
+            let mut last_task = usize::MAX;
+            let mut observed: [Option<Observed>; 2] = [None, None];
             for (k, &(t, i)) in rows.iter().enumerate() {
                 let run = &mut runs[t];
-                let observed: [Option<Observed>; 2] = run.task.area.observed.map(|o| {
-                    o.map(|o| Observed {
-                        y: o.y + o.speed * t_now,
-                        speed: o.speed,
-                    })
-                });
+                if t != last_task {
+                    // The other vehicles, propagated at constant speed to this step.
+                    observed = run.task.area.observed.map(|o| {
+                        o.map(|o| Observed {
+                            y: o.y + o.speed * t_now,
+                            speed: o.speed,
+                        })
+                    });
+                    last_task = t;
+                }
                 let r = &run.roll[i];
                 let (cond, z) = input[k * rl..(k + 1) * rl].split_at_mut(cl);
                 features::cvae_condition(
@@ -383,9 +394,10 @@ pub fn sample_group(
                 );
                 draw_z(&mut run.rng, z);
             }
-            let mut actions = session.decode(rows.len(), &input)?;
+            session.decode_into(rows.len(), &input, &mut actions)?;
             charge_call(&mut runs, rows.iter().map(|r| r.0));
-            let mut next: Vec<Option<JointState>> = vec![None; rows.len()];
+            next.clear();
+            next.resize(rows.len(), None);
             let check =
                 |k: usize, actions: &[f32], next: &mut [Option<JointState>], runs: &[TaskRun]| {
                     let (t, i) = rows[k];
@@ -401,14 +413,14 @@ pub fn sample_group(
                         Err(_) => false,
                     }
                 };
-            let mut bad: Vec<usize> = (0..rows.len())
-                .filter(|&k| !check(k, &actions, &mut next, &runs))
-                .collect();
+            bad.clear();
+            bad.extend((0..rows.len()).filter(|&k| !check(k, &actions, &mut next, &runs)));
             let mut attempt = 0;
             while !bad.is_empty() && attempt < opts.max_step_redraws {
                 attempt += 1;
                 // The same conditions with fresh z.
-                let mut again = vec![0f32; bad.len() * rl];
+                again.clear();
+                again.resize(bad.len() * rl, 0.0);
                 for (r, &k) in bad.iter().enumerate() {
                     let (t, i) = rows[k];
                     let run = &mut runs[t];
@@ -418,11 +430,11 @@ pub fn sample_group(
                     cond.copy_from_slice(&input[k * rl..k * rl + cl]);
                     draw_z(&mut run.rng, z);
                 }
-                let a2 = session.decode(bad.len(), &again)?;
+                session.decode_into(bad.len(), &again, &mut redrawn)?;
                 charge_call(&mut runs, bad.iter().map(|&k| rows[k].0));
                 for (r, &k) in bad.iter().enumerate() {
                     actions[k * N_ACTION..(k + 1) * N_ACTION]
-                        .copy_from_slice(&a2[r * N_ACTION..(r + 1) * N_ACTION]);
+                        .copy_from_slice(&redrawn[r * N_ACTION..(r + 1) * N_ACTION]);
                 }
                 bad.retain(|&k| !check(k, &actions, &mut next, &runs));
             }
@@ -463,7 +475,7 @@ pub fn sample_group(
                     // The state at step T: the last one, unless the roll-out ran past T.
                     let k = ttlc_steps(r.ttlc).min(r.pred.len()) - 1;
                     let ys = (r.pred[k][1] - r.reference[k][1]) as f64;
-                    run.task.gmm.conditional_s_given_t(r.ttlc).density(ys)
+                    run.task.gmm.conditional_density_s_given_t(ys, r.ttlc)
                         < opts.final_density_epsilon
                 };
                 if (r.overlapped || fails_final) && !last_round {
@@ -541,26 +553,33 @@ pub fn summarise(samples: &[Trajectory]) -> StepSummary {
     let steps = samples.iter().map(|s| s.pred.len()).max().unwrap_or(0);
     let mut out = StepSummary::default();
     for k in 0..steps {
-        let pts: Vec<(f64, f64)> = samples
-            .iter()
-            .filter_map(|s| s.pred.get(k))
-            .map(|p| (p[0] as f64, p[1] as f64))
-            .collect();
-        let n = pts.len() as f64;
-        let mx = pts.iter().map(|p| p.0).sum::<f64>() / n;
-        let my = pts.iter().map(|p| p.1).sum::<f64>() / n;
+        // Two passes over the samples still running at step k: means, then centred sums.
+        let pts = || {
+            samples
+                .iter()
+                .filter_map(move |s| s.pred.get(k))
+                .map(|p| (p[0] as f64, p[1] as f64))
+        };
+        let (mut n, mut sx, mut sy) = (0usize, 0.0, 0.0);
+        for (x, y) in pts() {
+            n += 1;
+            sx += x;
+            sy += y;
+        }
+        let (mx, my) = (sx / n as f64, sy / n as f64);
         let (mut xx, mut xy, mut yy) = (0.0, 0.0, 0.0);
-        for (x, y) in &pts {
+        for (x, y) in pts() {
             xx += (x - mx) * (x - mx);
             xy += (x - mx) * (y - my);
             yy += (y - my) * (y - my);
         }
+        let n_f = n as f64;
         out.t.push(((k + 1) as f64 * DT) as f32);
-        out.n.push(pts.len() as u32);
+        out.n.push(n as u32);
         out.x.push(mx as f32);
         out.y.push(my as f32);
         out.cov
-            .push([(xx / n) as f32, (xy / n) as f32, (yy / n) as f32]);
+            .push([(xx / n_f) as f32, (xy / n_f) as f32, (yy / n_f) as f32]);
     }
     out
 }
