@@ -29,11 +29,15 @@ fn main() {
             // Plausible magnitudes, varied per entry so nothing is constant-folded.
             let input: Vec<f32> = (0..n * w).map(|i| ((i * 7919) % 97) as f32 * 0.1).collect();
             let iters = (100_000 / n.max(4)).max(50);
+            let mut actions = Vec::new();
             let mut per_call = Vec::with_capacity(7);
             for _ in 0..7 {
                 let t0 = Instant::now();
                 for _ in 0..iters {
-                    std::hint::black_box(session.decode(n, &input).expect("decode"));
+                    session
+                        .decode_into(n, &input, &mut actions)
+                        .expect("decode");
+                    std::hint::black_box(&actions);
                 }
                 per_call.push(t0.elapsed().as_secs_f64() * 1e6 / iters as f64);
             }

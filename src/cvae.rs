@@ -73,12 +73,7 @@ pub struct DecoderSession<'a> {
 
 impl DecoderSession<'_> {
     /// Decodes `n` actions from `n` input rows of [`Decoder::row_len`] values (row-major:
-    /// condition, then z).
-    pub fn decode(&mut self, n: usize, rows: &[f32]) -> Result<Vec<f32>> {
-        self.decoder.model.run(&mut self.state, n, &[rows])
-    }
-
-    /// As [`DecoderSession::decode`], into a buffer the caller reuses step after step.
+    /// condition, then z) into `actions`, a buffer the caller reuses step after step.
     pub fn decode_into(&mut self, n: usize, rows: &[f32], actions: &mut Vec<f32>) -> Result<()> {
         self.decoder
             .model

@@ -174,15 +174,7 @@ impl Gmm2 {
             .collect();
         let total: f64 = w.iter().sum();
         if !(total > 0.0 && total.is_finite()) {
-            // t is far from every component: fall back to the nearest in standard units.
-            let best = self
-                .components
-                .iter()
-                .enumerate()
-                .map(|(i, c)| (i, ((t - c.mu[1]) / c.sigma[1]).abs()))
-                .min_by(|a, b| a.1.total_cmp(&b.1))
-                .map(|(i, _)| i)
-                .unwrap_or(0);
+            let best = self.nearest_in_t(t);
             w = (0..self.components.len())
                 .map(|i| if i == best { 1.0 } else { 0.0 })
                 .collect();
@@ -215,16 +207,22 @@ impl Gmm2 {
         if total > 0.0 && total.is_finite() {
             return weighted / total;
         }
-        // As in conditional_s_given_t: the component nearest to t in standard units.
         self.components
-            .iter()
-            .min_by(|a, b| {
-                ((t - a.mu[1]) / a.sigma[1])
-                    .abs()
-                    .total_cmp(&((t - b.mu[1]) / b.sigma[1]).abs())
-            })
+            .get(self.nearest_in_t(t))
             .map(|c| c.conditional_pdf_s(s, t))
             .unwrap_or(0.0)
+    }
+
+    /// The component nearest to y_t = t in standard units: what conditioning falls back to
+    /// when t is so far from every component that all their weights underflow.
+    fn nearest_in_t(&self, t: f64) -> usize {
+        self.components
+            .iter()
+            .enumerate()
+            .map(|(i, c)| (i, ((t - c.mu[1]) / c.sigma[1]).abs()))
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .map(|(i, _)| i)
+            .unwrap_or(0)
     }
 
     /// Mean vector and covariance of the whole mixture.

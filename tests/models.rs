@@ -50,7 +50,9 @@ pub fn check_golden(dir: &Path) -> usize {
             // Each input row is the condition followed by z.
             let input: Vec<f32> = rows(&g["inputs"]["cond_z"]).concat();
             let mut s = set.decoder(m).unwrap().session().unwrap();
-            s.decode(want.len(), &input).unwrap()
+            let mut actions = Vec::new();
+            s.decode_into(want.len(), &input, &mut actions).unwrap();
+            actions
         };
         let want: Vec<f32> = want.concat();
         assert_eq!(got.len(), want.len(), "{name}");
