@@ -30,7 +30,7 @@ impl Decoder {
         }
         let model = OnnxModel::load(
             &dir.join(&spec.file),
-            &[(&spec.input, cond_len + N_LATENT)],
+            (&spec.input, cond_len + N_LATENT),
             &spec.output,
             N_ACTION,
         )?;
@@ -77,6 +77,6 @@ impl DecoderSession<'_> {
     pub fn decode_into(&mut self, n: usize, rows: &[f32], actions: &mut Vec<f32>) -> Result<()> {
         self.decoder
             .model
-            .run_into(&mut self.state, n, &[rows], actions)
+            .run_into(&mut self.state, n, rows, actions)
     }
 }

@@ -141,16 +141,16 @@ unsafe fn zeroupper() {
 #[derive(Debug, Clone)]
 pub struct OnnxModel {
     plan: Arc<TypedSimplePlan>,
-    input_widths: Vec<usize>,
+    input_width: usize,
     output_width: usize,
 }
 
 impl OnnxModel {
-    /// Loads `path`, checking the inputs are `[N, width]` with the given names and widths and
-    /// the first output is `output` with `output_width` columns for any batch size.
+    /// Loads `path`, checking its one input is `input` of shape `[N, input_width]` and its first
+    /// output is `output` with `output_width` columns for any batch size.
     pub fn load(
         path: &Path,
-        inputs: &[(&str, usize)],
+        (input, input_width): (&str, usize),
         output: &str,
         output_width: usize,
     ) -> Result<OnnxModel> {
@@ -164,20 +164,20 @@ impl OnnxModel {
             .iter()
             .map(|o| model.node(o.node).name.clone())
             .collect();
-        if in_names.len() != inputs.len() || in_names.iter().zip(inputs).any(|(a, (b, _))| a != b) {
+        if in_names != [input] {
             return Err(Error::Model(format!(
-                "{shown}: inputs are {in_names:?}, the manifest says {:?}",
-                inputs.iter().map(|i| i.0).collect::<Vec<_>>()
+                "{shown}: inputs are {in_names:?}, the manifest says [\"{input}\"]"
             )));
         }
-        for (i, (_, w)) in inputs.iter().enumerate() {
-            model
-                .set_input_fact(
-                    i,
-                    InferenceFact::dt_shape(f32::datum_type(), tvec![batch.to_dim(), w.to_dim()]),
-                )
-                .map_err(err)?;
-        }
+        model
+            .set_input_fact(
+                0,
+                InferenceFact::dt_shape(
+                    f32::datum_type(),
+                    tvec![batch.to_dim(), input_width.to_dim()],
+                ),
+            )
+            .map_err(err)?;
         let out_names: Vec<String> = model
             .output_outlets()
             .map_err(err)?
@@ -206,7 +206,7 @@ impl OnnxModel {
         let plan = typed.into_runnable().map_err(err)?;
         Ok(OnnxModel {
             plan,
-            input_widths: inputs.iter().map(|i| i.1).collect(),
+            input_width,
             output_width,
         })
     }
@@ -216,15 +216,10 @@ impl OnnxModel {
         Ok(self.plan.spawn()?)
     }
 
-    /// Runs a batch of `n` rows; `inputs[i]` holds `n * input_widths[i]` values, row-major.
-    pub fn run(
-        &self,
-        state: &mut TypedSimpleState,
-        n: usize,
-        inputs: &[&[f32]],
-    ) -> Result<Vec<f32>> {
+    /// Runs a batch of `n` rows; `input` holds `n * input_width` values, row-major.
+    pub fn run(&self, state: &mut TypedSimpleState, n: usize, input: &[f32]) -> Result<Vec<f32>> {
         let mut out = Vec::new();
-        self.run_into(state, n, inputs, &mut out)?;
+        self.run_into(state, n, input, &mut out)?;
         Ok(out)
     }
 
@@ -234,15 +229,13 @@ impl OnnxModel {
         &self,
         state: &mut TypedSimpleState,
         n: usize,
-        inputs: &[&[f32]],
+        input: &[f32],
         out: &mut Vec<f32>,
     ) -> Result<()> {
-        let mut tv: TVec<TValue> = tvec![];
-        for (data, &w) in inputs.iter().zip(&self.input_widths) {
-            debug_assert_eq!(data.len(), n * w);
-            tv.push(Tensor::from_shape(&[n, w], data)?.into());
-        }
-        let result = state.run(tv)?;
+        debug_assert_eq!(input.len(), n * self.input_width);
+        let result = state.run(tvec![
+            Tensor::from_shape(&[n, self.input_width], input)?.into()
+        ])?;
         clear_upper_vector_state();
         let plain = result[0].try_as_plain_ram()?;
         let view = plain.as_slice::<f32>()?;

@@ -205,6 +205,7 @@ impl Predictor {
             }
         }
         let mut predictions = Vec::with_capacity(plans.len());
+        let mut total = Redraws::default();
         for ((plan, slot), samples) in plans.iter().zip(described).zip(sampled) {
             let mut areas = slot.into_inner().ok().flatten().ok_or_else(stopped)?;
             let mut redraws = Redraws::default();
@@ -219,16 +220,13 @@ impl Predictor {
                 p.summary = s.summary;
                 p.samples = s.samples;
             }
+            total.add(&redraws);
             predictions.push(TargetPrediction {
                 id: plan.id,
                 lane: plan.lane,
                 areas,
                 redraws,
             });
-        }
-        let mut total = Redraws::default();
-        for p in &predictions {
-            total.add(&p.redraws);
         }
         Ok(PredictResponse {
             model_version: self.models.manifest.model_version.clone(),

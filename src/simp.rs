@@ -41,7 +41,7 @@ impl Simp {
         let width = N_AREAS + N_AREAS * spec.n_components * RAW_PER_COMPONENT;
         let model = OnnxModel::load(
             &dir.join(&spec.file),
-            &[(&spec.input, N_SIMP_FEATURES)],
+            (&spec.input, N_SIMP_FEATURES),
             &spec.output,
             width,
         )?;
@@ -60,7 +60,7 @@ impl Simp {
     pub fn run_raw(&self, features: &[[f32; N_SIMP_FEATURES]]) -> Result<Vec<f32>> {
         let flat: Vec<f32> = features.iter().flatten().copied().collect();
         let mut state = self.model.state()?;
-        self.model.run(&mut state, features.len(), &[&flat])
+        self.model.run(&mut state, features.len(), &flat)
     }
 
     /// Runs SIMP on a batch of targets; `masks[i][a]` says whether area `a` exists for target `i`.
