@@ -205,6 +205,7 @@ components:
           default: [x, y, speed]
         include_reference: { type: boolean, default: true }
         summaries: { type: boolean, default: true, description: 'Per-step mean and covariance of the predicted vehicle''s position.' }
+        decimals: { type: [integer, 'null'], minimum: 0, maximum: 6, default: null, description: 'Decimal places kept in returned trajectory points (m, m/s); null keeps every digit of the f32. 2 makes the default 16-target response about a third smaller.' }
     PredictRequest:
       type: object
       additionalProperties: false

@@ -41,14 +41,31 @@ fn main() {
     println!("| case | median ms | p90 ms | decoder calls | redraws (step / trajectory) |");
     println!("|---|---|---|---|---|");
     let cases = [
-        ("1 target, N_s=128, 4 s", "request.json", 300, false),
-        ("1 target, redraws off", "request.json", 300, true),
-        ("16 targets, N_s=128, 4 s", "request16.json", 60, false),
-        ("16 targets, redraws off", "request16.json", 60, true),
+        ("1 target, N_s=128, 4 s", "request.json", 300, false, false),
+        ("1 target, redraws off", "request.json", 300, true, false),
+        (
+            "16 targets, N_s=128, 4 s",
+            "request16.json",
+            60,
+            false,
+            false,
+        ),
+        ("16 targets, redraws off", "request16.json", 60, true, false),
+        (
+            "16 targets, summaries only",
+            "request16.json",
+            60,
+            false,
+            true,
+        ),
     ];
-    for (label, file, iters, no_redraws) in cases {
+    for (label, file, iters, no_redraws, summaries_only) in cases {
         let mut req = load(file);
         req.output = OutputOptions::default();
+        if summaries_only {
+            // What a planner that reads only the per-step Gaussians pays: no tracks built.
+            req.output.samples_per_area = Some(0);
+        }
         if no_redraws {
             // Isolates the cost of the roll-outs themselves from the redraws that untrained
             // models provoke.
@@ -81,8 +98,12 @@ fn main() {
     println!("Response size and JSON encoding, 16 targets x 128 samples x 40 steps:");
     println!("| output | bytes | encode ms |");
     println!("|---|---|---|");
-    let shapes: [(&str, serde_json::Value); 4] = [
+    let shapes: [(&str, serde_json::Value); 5] = [
         ("everything (default)", serde_json::json!({})),
+        (
+            "everything, 2 decimals (cm, cm/s)",
+            serde_json::json!({"decimals": 2}),
+        ),
         (
             "16 samples per area, x and y, no reference",
             serde_json::json!({"samples_per_area": 16, "fields": ["x", "y"], "include_reference": false}),

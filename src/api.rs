@@ -42,6 +42,9 @@ pub enum Field {
     Speed,
 }
 
+/// Most decimal places `output.decimals` may ask for; an f32 position carries no more.
+pub const MAX_DECIMALS: u32 = 6;
+
 /// What comes back, so a caller pays only for what it reads.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -54,6 +57,9 @@ pub struct OutputOptions {
     pub include_reference: bool,
     /// Whether each area carries the per-step mean and covariance of P's position.
     pub summaries: bool,
+    /// Decimal places kept in returned trajectory points (`None`: every digit of the f32).
+    /// Two places (cm, cm/s) make the default 16-target response about a third smaller.
+    pub decimals: Option<u32>,
 }
 
 impl Default for OutputOptions {
@@ -63,6 +69,7 @@ impl Default for OutputOptions {
             fields: vec![Field::X, Field::Y, Field::Speed],
             include_reference: true,
             summaries: true,
+            decimals: None,
         }
     }
 }
@@ -259,6 +266,12 @@ impl PredictRequest {
             return Err(Error::field(
                 "sampler.limits.max_lateral_speed",
                 "must be in (0, 10] m/s",
+            ));
+        }
+        if self.output.decimals.is_some_and(|d| d > MAX_DECIMALS) {
+            return Err(Error::field(
+                "output.decimals",
+                format!("must be between 0 and {MAX_DECIMALS}"),
             ));
         }
         Ok(ValidRequest {

@@ -323,11 +323,18 @@ fn describe_area(plan: &TargetPlan, a: usize) -> AreaPrediction {
     p
 }
 
-fn track(points: &[[f32; 3]], fields: &[Field]) -> Track {
+fn track(points: &[[f32; 3]], out: &OutputOptions) -> Track {
+    // Rounded in f64 so that the f32 nearest the rounded value prints with at most
+    // `decimals` places (JSON writes the shortest form that reads back as the same f32).
+    let scale = out.decimals.map(|d| 10f64.powi(d as i32));
+    let round = |v: f32| match scale {
+        Some(s) => ((v as f64 * s).round() / s) as f32,
+        None => v,
+    };
     let col = |f: Field, i: usize| {
-        fields
+        out.fields
             .contains(&f)
-            .then(|| points.iter().map(|p| p[i]).collect())
+            .then(|| points.iter().map(|p| round(p[i])).collect())
     };
     Track {
         x: col(Field::X, 0),
@@ -340,9 +347,7 @@ fn sample_json(t: &Trajectory, out: &OutputOptions) -> Sample {
     Sample {
         ttlc: t.ttlc as f32,
         reached: t.reached,
-        pred: track(&t.pred, &out.fields),
-        reference: out
-            .include_reference
-            .then(|| track(&t.reference, &out.fields)),
+        pred: track(&t.pred, out),
+        reference: out.include_reference.then(|| track(&t.reference, out)),
     }
 }

@@ -104,6 +104,49 @@ async fn output_options_shape_the_response() {
             assert!(a.get("summary").is_none());
         }
     }
+    // decimals rounds every returned point and nothing else: the same seed gives the same
+    // trajectories to within half a unit of the last place kept.
+    let (_, full) = s
+        .post(&json!({"scene": scene(), "targets": [1], "samples": 32, "seed": 3}))
+        .await;
+    let (status, rounded) = s.post(&json!({"scene": scene(), "targets": [1], "samples": 32, "seed": 3, "output": {"decimals": 1}})).await;
+    assert_eq!(status, 200, "{rounded}");
+    let points = |r: &Value| -> Vec<f64> {
+        let mut v = Vec::new();
+        for a in r["predictions"][0]["areas"].as_array().unwrap() {
+            for smp in a["samples"].as_array().into_iter().flatten() {
+                for track in [&smp["pred"], &smp["ref"]] {
+                    for f in ["x", "y", "speed"] {
+                        v.extend(
+                            track[f]
+                                .as_array()
+                                .unwrap()
+                                .iter()
+                                .map(|x| x.as_f64().unwrap()),
+                        );
+                    }
+                }
+            }
+        }
+        v
+    };
+    let (pf, pr) = (points(&full), points(&rounded));
+    assert!(pf.len() > 100 && pf.len() == pr.len());
+    assert!(
+        pf.iter()
+            .any(|v| ((v * 10.0).round() - v * 10.0).abs() > 1e-3)
+    );
+    for (f, r) in pf.iter().zip(&pr) {
+        assert!(
+            ((r * 10.0).round() - r * 10.0).abs() < 1e-3,
+            "{r} has more than 1 decimal"
+        );
+        assert!((f - r).abs() <= 0.05 + 1e-4, "{f} rounded to {r}");
+    }
+    assert_eq!(
+        full["predictions"][0]["areas"][4]["summary"],
+        rounded["predictions"][0]["areas"][4]["summary"]
+    );
     let (_, r0) = s.post(&json!({"scene": scene(), "targets": [1], "samples": 32, "seed": 3, "output": {"samples_per_area": 0}})).await;
     assert!(
         r0["predictions"][0]["areas"]
@@ -281,6 +324,12 @@ async fn bad_input_gets_a_4xx_naming_the_field() {
         422,
         "invalid_field",
         Some("scene.road.lane_markings[2]"),
+    ));
+    cases.push((
+        reqwest::Body::from(with(|b| b["output"] = json!({"decimals": 7}))),
+        422,
+        "invalid_field",
+        Some("output.decimals"),
     ));
     cases.push((
         reqwest::Body::from(with(|b| b["samples"] = json!(5000))),

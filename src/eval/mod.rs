@@ -1025,6 +1025,7 @@ fn served_scores(
                 fields: vec![Field::X, Field::Y],
                 include_reference: false,
                 summaries: false,
+                decimals: None,
             },
         };
         let resp = predictor.predict(&req)?;
