@@ -15,6 +15,20 @@ fn percentile(v: &mut [f64], q: f64) -> f64 {
     v[((v.len() - 1) as f64 * q).round() as usize]
 }
 
+/// CPU time (user + system) this process has used so far, in ms; 0 where /proc is missing.
+fn cpu_ms() -> f64 {
+    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    // Fields after the parenthesised command name; utime and stime are the 12th and 13th.
+    let rest = stat.rsplit_once(')').map(|(_, r)| r).unwrap_or("");
+    let ticks: f64 = rest
+        .split_whitespace()
+        .skip(11)
+        .take(2)
+        .filter_map(|v| v.parse::<f64>().ok())
+        .sum();
+    ticks * 10.0 // USER_HZ is 100 on Linux
+}
+
 fn load(name: &str) -> PredictRequest {
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
         .join("examples")
@@ -38,8 +52,10 @@ fn main() {
     );
     let p = Predictor::new(models, workers).expect("predictor");
     let limits = RequestLimits::default();
-    println!("| case | median ms | p90 ms | decoder calls | redraws (step / trajectory) |");
-    println!("|---|---|---|---|---|");
+    println!(
+        "| case | median ms | p90 ms | CPU ms per request | decoder calls | redraws (step / trajectory) |"
+    );
+    println!("|---|---|---|---|---|---|");
     let cases = [
         ("1 target, N_s=128, 4 s", "request.json", 300, false, false),
         ("1 target, redraws off", "request.json", 300, true, false),
@@ -78,15 +94,17 @@ fn main() {
         }
         let mut times = Vec::with_capacity(iters);
         let mut last = None;
+        let cpu0 = cpu_ms();
         for _ in 0..iters {
             let t0 = Instant::now();
             let r = p.predict(&valid).expect("predict");
             times.push(t0.elapsed().as_secs_f64() * 1e3);
             last = Some(r);
         }
+        let cpu = (cpu_ms() - cpu0) / iters as f64;
         let r = last.expect("ran");
         println!(
-            "| {label} | {:.2} | {:.2} | {} | {} / {} |",
+            "| {label} | {:.2} | {:.2} | {cpu:.1} | {} | {} / {} |",
             percentile(&mut times, 0.5),
             percentile(&mut times, 0.9),
             r.redraws.decoder_calls,
