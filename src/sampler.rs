@@ -566,14 +566,14 @@ pub fn summarise(samples: &[Trajectory]) -> StepSummary {
             sx += x;
             sy += y;
         }
-        let (mx, my) = (sx / n as f64, sy / n as f64);
+        let n_f = n as f64;
+        let (mx, my) = (sx / n_f, sy / n_f);
         let (mut xx, mut xy, mut yy) = (0.0, 0.0, 0.0);
         for (x, y) in pts() {
             xx += (x - mx) * (x - mx);
             xy += (x - mx) * (y - my);
             yy += (y - my) * (y - my);
         }
-        let n_f = n as f64;
         out.t.push(((k + 1) as f64 * DT) as f32);
         out.n.push(n as u32);
         out.x.push(mx as f32);
