@@ -194,6 +194,7 @@ components:
             max_accel: { type: number, default: 4 }
             max_decel: { type: number, default: 8 }
             max_lateral_speed: { type: number, default: 3 }
+            max_lateral_accel: { type: number, default: 4, description: 'Largest change of lateral speed per second (m/s^2) a decoder step may make.' }
     OutputOptions:
       type: object
       additionalProperties: false
@@ -264,6 +265,7 @@ components:
     Track:
       type: object
       additionalProperties: false
+      description: 'One vehicle of a sample over the whole horizon: horizon / dt points, point k at t = (k + 1) dt.'
       properties:
         x: { type: array, items: { type: number } }
         y: { type: array, items: { type: number } }
@@ -274,7 +276,19 @@ components:
       required: [ttlc, reached, pred]
       properties:
         ttlc: { type: number, description: 'Sampled time to lane change T (s); the horizon for keep.' }
-        reached: { type: boolean, description: 'Whether T is within the horizon (the track then ends at the crossing).' }
+        reached: { type: boolean, description: 'Whether T is within the horizon (the final-state check then applied at step T).' }
+        insertion_step:
+          type: integer
+          minimum: 1
+          description: >-
+            Lane-change samples that inserted within the horizon: index of the first point after
+            the insertion (the first step at or after T at which the predicted vehicle's centre is
+            past the lane mark; the pass-without-time model, which does not see T, at its first
+            step past the mark). Points before it come from the area's motion model; from it on
+            the keep model carries the vehicle on in the target lane behind its new leader (the
+            reference for yield; for pass the vehicle ahead of the reference, virtual if none,
+            the reference then following the predicted vehicle). Absent for keep and when the
+            sample did not insert within the horizon.
         pred: { $ref: '#/components/schemas/Track' }
         ref: { $ref: '#/components/schemas/Track' }
     StepSummary:

@@ -314,8 +314,13 @@ pub struct Track {
 pub struct Sample {
     /// Sampled time to lane change T (s).
     pub ttlc: f32,
-    /// Whether the crossing falls inside the horizon (the track ends there).
+    /// Whether T falls inside the horizon (the final-state check applied at step T).
     pub reached: bool,
+    /// Index of the first point after the insertion into the target lane (the points before
+    /// it come from the lane-change model); absent for keep and when the sample did not
+    /// insert within the horizon.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub insertion_step: Option<u32>,
     /// The predicted vehicle.
     pub pred: Track,
     /// The reference vehicle.

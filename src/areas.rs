@@ -55,9 +55,9 @@ impl MotionModel {
         MotionModel::PassNoTime,
     ];
 
-    /// Whether the decoder takes the remaining time T_j.
+    /// Whether the decoder takes the remaining time T_j (keep has no lane change to time).
     pub fn uses_time(self) -> bool {
-        !matches!(self, MotionModel::PassNoTime)
+        matches!(self, MotionModel::Yield | MotionModel::Pass)
     }
 }
 
@@ -142,6 +142,8 @@ pub struct Agent {
     pub y: f64,
     /// Speed (m/s).
     pub speed: f64,
+    /// Lateral velocity (m/s).
+    pub lateral_velocity: f64,
     /// Acceleration (m/s^2).
     pub acceleration: f64,
     /// Length (m).
@@ -158,6 +160,7 @@ impl Agent {
             x: v.x,
             y: v.y,
             speed: v.speed,
+            lateral_velocity: v.lateral_velocity,
             acceleration: v.acceleration,
             length: v.length,
             width: v.width,
@@ -274,6 +277,30 @@ pub struct InsertionArea {
     pub crossing_mark: Option<f64>,
 }
 
+impl InsertionArea {
+    /// The lateral geometry the area's motion model is conditioned on: the direction of the
+    /// move, the destination lane's centre and the mark crossed.
+    pub fn geometry(&self) -> LaneGeometry {
+        LaneGeometry {
+            side: if self.area.side() < 0 { -1.0 } else { 1.0 },
+            centre: self.target_lane_centre,
+            mark: self.crossing_mark,
+        }
+    }
+}
+
+/// The lateral geometry a motion model's condition is expressed in: the direction of the move
+/// and the lines that matter to it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LaneGeometry {
+    /// +1 for a move to the right, -1 to the left; +1 when staying in lane.
+    pub side: f64,
+    /// Lateral centre of the destination lane (P's own lane when keeping).
+    pub centre: f64,
+    /// The lane mark P crosses, for lane-change areas.
+    pub mark: Option<f64>,
+}
+
 /// P's five insertion areas, in area order.
 pub fn insertion_areas(scene: &Scene, p: &Vehicle, n: &Neighbours) -> [InsertionArea; N_AREAS] {
     let road = &scene.road;
@@ -282,6 +309,7 @@ pub fn insertion_areas(scene: &Scene, p: &Vehicle, n: &Neighbours) -> [Insertion
         x,
         y: p.y + dy,
         speed: p.speed,
+        lateral_velocity: 0.0,
         acceleration: 0.0,
         length: crate::scene::DEFAULT_LENGTH_M,
         width: crate::scene::DEFAULT_WIDTH_M,

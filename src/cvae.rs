@@ -1,10 +1,11 @@
 //! The lower module's motion models (paper Section II-B): CVAE decoders for yield, pass, keep
 //! and the pass-without-time ablation. The service runs only the decoder: it draws
-//! z ~ N(0, I) itself and feeds the condition (s_t, o_t, T_j) built by `features`.
+//! z ~ N(0, I) itself and feeds the condition (s_t, o_t, T_j) built by `features`, in the
+//! decoder's [`StateLayout`].
 
 use crate::areas::MotionModel;
 use crate::error::{Error, Result};
-use crate::features::{self, N_ACTION, N_LATENT};
+use crate::features::{self, ActionKind, N_ACTION, N_LATENT, StateLayout};
 use crate::models::{DecoderSpec, OnnxModel};
 use std::path::Path;
 use tract_onnx::prelude::TypedSimpleState;
@@ -14,13 +15,14 @@ use tract_onnx::prelude::TypedSimpleState;
 pub struct Decoder {
     model: OnnxModel,
     kind: MotionModel,
+    layout: StateLayout,
     cond_len: usize,
 }
 
 impl Decoder {
     /// Loads the decoder of motion model `kind` as the manifest describes it.
     pub fn load(dir: &Path, kind: MotionModel, spec: &DecoderSpec) -> Result<Decoder> {
-        let cond_len = features::condition_len(kind);
+        let cond_len = features::condition_len(kind, spec.layout);
         if spec.latent_dim != N_LATENT {
             return Err(Error::Model(format!(
                 "{}: latent_dim {} != {N_LATENT}",
@@ -37,6 +39,7 @@ impl Decoder {
         Ok(Decoder {
             model,
             kind,
+            layout: spec.layout,
             cond_len,
         })
     }
@@ -44,6 +47,16 @@ impl Decoder {
     /// The motion model this decoder implements.
     pub fn kind(&self) -> MotionModel {
         self.kind
+    }
+
+    /// The state layout of its condition.
+    pub fn layout(&self) -> StateLayout {
+        self.layout
+    }
+
+    /// How its actions move a vehicle laterally.
+    pub fn action_kind(&self) -> ActionKind {
+        self.layout.action_kind()
     }
 
     /// Length of the condition part of an input row.

@@ -1,24 +1,39 @@
 //! The state transition s_{t+1} = f(a_t, s_t) (linear, paper Section III-C) and the feasibility
 //! check of Algorithm 1.
 //!
-//! An action is a = {dx_pred, dv_pred, dx_ref, dv_ref} over one step of `dt` seconds: lateral
-//! displacements and speed changes. Longitudinal positions advance with the mean of the old and
-//! new speed (exact for constant acceleration within the step).
+//! An action is a = {lateral move of P, dv_pred, lateral move of the reference, dv_ref} over one
+//! step of `dt` seconds, in the road frame. The lateral move is read as the decoder's layout
+//! says ([`ActionKind`]): a displacement (the paper) or a change of lateral velocity, the
+//! position then advancing with the mean of the old and new lateral velocity. Longitudinal
+//! positions advance with the mean of the old and new speed (exact for constant acceleration
+//! within the step).
 
-use crate::features::JointState;
+use crate::features::{ActionKind, JointState, VehicleState};
 use serde::{Deserialize, Serialize};
 
-/// Applies an action to a joint state.
-pub fn step(s: &JointState, a: &[f32; 4], dt: f64) -> JointState {
-    let v_pred = s.v_pred + a[1] as f64;
-    let v_ref = s.v_ref + a[3] as f64;
+/// Moves one vehicle by its lateral move `lat` and speed change `dv`.
+fn advance(s: &VehicleState, lat: f64, dv: f64, kind: ActionKind, dt: f64) -> VehicleState {
+    let v = s.v + dv;
+    let (x, vx) = match kind {
+        ActionKind::Displacement => (s.x + lat, lat / dt),
+        ActionKind::LateralVelocityChange => {
+            let vx = s.vx + lat;
+            (s.x + 0.5 * (s.vx + vx) * dt, vx)
+        }
+    };
+    VehicleState {
+        x,
+        y: s.y + 0.5 * (s.v + v) * dt,
+        v,
+        vx,
+    }
+}
+
+/// Applies a road-frame action to a joint state.
+pub fn step(s: &JointState, a: &[f32; 4], kind: ActionKind, dt: f64) -> JointState {
     JointState {
-        x_pred: s.x_pred + a[0] as f64,
-        y_pred: s.y_pred + 0.5 * (s.v_pred + v_pred) * dt,
-        v_pred,
-        x_ref: s.x_ref + a[2] as f64,
-        y_ref: s.y_ref + 0.5 * (s.v_ref + v_ref) * dt,
-        v_ref,
+        pred: advance(&s.pred, a[0] as f64, a[1] as f64, kind, dt),
+        reference: advance(&s.reference, a[2] as f64, a[3] as f64, kind, dt),
     }
 }
 
@@ -33,6 +48,9 @@ pub struct Limits {
     pub max_decel: f64,
     /// Largest lateral speed (m/s).
     pub max_lateral_speed: f64,
+    /// Largest change of lateral speed per second (m/s^2), for decoders whose action is one
+    /// (a displacement action has no lateral velocity of its own to change).
+    pub max_lateral_accel: f64,
 }
 
 impl Default for Limits {
@@ -41,6 +59,7 @@ impl Default for Limits {
             max_accel: 4.0,
             max_decel: 8.0,
             max_lateral_speed: 3.0,
+            max_lateral_accel: 4.0,
         }
     }
 }
@@ -50,7 +69,7 @@ impl Default for Limits {
 pub enum Infeasible {
     /// Acceleration or deceleration past the limits.
     Acceleration,
-    /// Lateral speed past the limit.
+    /// Lateral speed (or its change) past the limit.
     LateralSpeed,
     /// A speed would become negative.
     NegativeSpeed,
@@ -81,52 +100,76 @@ pub fn overlap(
     lateral && longitudinal
 }
 
+/// Whether the two vehicles of a joint state overlap.
+pub fn overlaps(s: &JointState, fp: &Footprints) -> bool {
+    overlap(
+        s.pred.x,
+        s.pred.y,
+        fp.pred,
+        s.reference.x,
+        s.reference.y,
+        fp.reference,
+    )
+}
+
 impl Limits {
-    /// Checks the kinematic limits of an action on both vehicles, then the overlap of the
-    /// resulting state. Returns the first violation found.
+    /// Checks the kinematic limits of a road-frame action on both vehicles, then the overlap of
+    /// the resulting state. Returns the first violation found.
     pub fn check(
         &self,
         s: &JointState,
         a: &[f32; 4],
+        kind: ActionKind,
         dt: f64,
         fp: &Footprints,
     ) -> Result<JointState, Infeasible> {
-        for (dx, dv) in [(a[0] as f64, a[1] as f64), (a[2] as f64, a[3] as f64)] {
+        let next = step(s, a, kind, dt);
+        for (now, then, dv, lat) in [
+            (&s.pred, &next.pred, a[1] as f64, a[0] as f64),
+            (&s.reference, &next.reference, a[3] as f64, a[2] as f64),
+        ] {
             let acc = dv / dt;
             if acc.is_nan() || acc > self.max_accel || acc < -self.max_decel {
                 return Err(Infeasible::Acceleration);
             }
-            if dx.is_nan() || (dx / dt).abs() > self.max_lateral_speed {
+            if lat.is_nan() || then.vx.abs() > self.max_lateral_speed {
+                return Err(Infeasible::LateralSpeed);
+            }
+            if kind == ActionKind::LateralVelocityChange
+                && ((then.vx - now.vx) / dt).abs() > self.max_lateral_accel
+            {
                 return Err(Infeasible::LateralSpeed);
             }
         }
-        let next = step(s, a, dt);
-        if next.v_pred < 0.0 || next.v_ref < 0.0 {
+        if next.pred.v < 0.0 || next.reference.v < 0.0 {
             return Err(Infeasible::NegativeSpeed);
         }
-        if overlap(
-            next.x_pred,
-            next.y_pred,
-            fp.pred,
-            next.x_ref,
-            next.y_ref,
-            fp.reference,
-        ) {
+        if overlaps(&next, fp) {
             return Err(Infeasible::Overlap);
         }
         Ok(next)
     }
 
-    /// Clamps an action into the kinematic limits (used once redraws are exhausted); overlap
-    /// cannot be clamped away and is left to the whole-trajectory redraw.
-    pub fn clamp(&self, s: &JointState, a: &[f32; 4], dt: f64) -> [f32; 4] {
-        let lat = self.max_lateral_speed * dt;
+    /// Clamps a road-frame action into the kinematic limits (used once redraws are exhausted);
+    /// overlap cannot be clamped away and is left to the whole-trajectory redraw.
+    pub fn clamp(&self, s: &JointState, a: &[f32; 4], kind: ActionKind, dt: f64) -> [f32; 4] {
+        let vmax = self.max_lateral_speed;
+        let lat = |now: &VehicleState, l: f64| match kind {
+            ActionKind::Displacement => l.clamp(-vmax * dt, vmax * dt),
+            ActionKind::LateralVelocityChange => {
+                let d = self.max_lateral_accel * dt;
+                let vx = (now.vx + l)
+                    .clamp(now.vx - d, now.vx + d)
+                    .clamp(-vmax, vmax);
+                vx - now.vx
+            }
+        };
         let dv = |v: f64, dv: f64| dv.clamp(-self.max_decel * dt, self.max_accel * dt).max(-v);
         [
-            (a[0] as f64).clamp(-lat, lat) as f32,
-            dv(s.v_pred, a[1] as f64) as f32,
-            (a[2] as f64).clamp(-lat, lat) as f32,
-            dv(s.v_ref, a[3] as f64) as f32,
+            lat(&s.pred, a[0] as f64) as f32,
+            dv(s.pred.v, a[1] as f64) as f32,
+            lat(&s.reference, a[2] as f64) as f32,
+            dv(s.reference.v, a[3] as f64) as f32,
         ]
     }
 }
@@ -137,75 +180,113 @@ mod tests {
 
     fn s0() -> JointState {
         JointState {
-            x_pred: 5.25,
-            y_pred: 100.0,
-            v_pred: 20.0,
-            x_ref: 1.75,
-            y_ref: 80.0,
-            v_ref: 10.0,
+            pred: VehicleState {
+                x: 5.25,
+                y: 100.0,
+                v: 20.0,
+                vx: 0.0,
+            },
+            reference: VehicleState {
+                x: 1.75,
+                y: 80.0,
+                v: 10.0,
+                vx: 0.5,
+            },
         }
     }
     const FP: Footprints = Footprints {
         pred: (4.5, 1.8),
         reference: (4.5, 1.8),
     };
+    const D: ActionKind = ActionKind::Displacement;
+    const V: ActionKind = ActionKind::LateralVelocityChange;
 
     #[test]
     fn step_by_hand() {
         // +0.2 m/s over 0.1 s: y advances (20 + 20.2) / 2 * 0.1 = 2.01 m.
-        let n = step(&s0(), &[0.1, 0.2, -0.05, -0.1], 0.1);
-        assert!((n.x_pred - 5.35).abs() < 1e-6);
-        assert!((n.y_pred - 102.01).abs() < 1e-6);
-        assert!((n.v_pred - 20.2).abs() < 1e-6);
-        assert!((n.x_ref - 1.70).abs() < 1e-6);
-        assert!((n.y_ref - 80.995).abs() < 1e-6);
-        assert!((n.v_ref - 9.9).abs() < 1e-6);
+        let n = step(&s0(), &[0.1, 0.2, -0.05, -0.1], D, 0.1);
+        assert!((n.pred.x - 5.35).abs() < 1e-6);
+        assert!((n.pred.vx - 1.0).abs() < 1e-6);
+        assert!((n.pred.y - 102.01).abs() < 1e-6);
+        assert!((n.pred.v - 20.2).abs() < 1e-6);
+        assert!((n.reference.x - 1.70).abs() < 1e-6);
+        assert!((n.reference.y - 80.995).abs() < 1e-6);
+        assert!((n.reference.v - 9.9).abs() < 1e-6);
+        // Lateral velocity changes: P 0 -> 0.2 m/s moves (0 + 0.2) / 2 * 0.1 = 0.01 m; the
+        // reference 0.5 -> 0.4 m/s moves 0.045 m.
+        let n = step(&s0(), &[0.2, 0.0, -0.1, 0.0], V, 0.1);
+        assert!((n.pred.x - 5.26).abs() < 1e-6 && (n.pred.vx - 0.2).abs() < 1e-6);
+        assert!((n.reference.x - 1.795).abs() < 1e-6 && (n.reference.vx - 0.4).abs() < 1e-6);
     }
 
     #[test]
     fn feasibility_limits() {
         let l = Limits::default();
-        assert!(l.check(&s0(), &[0.1, 0.3, 0.0, 0.0], 0.1, &FP).is_ok()); // 3 m/s^2
+        assert!(l.check(&s0(), &[0.1, 0.3, 0.0, 0.0], D, 0.1, &FP).is_ok()); // 3 m/s^2
+        let err = |a: [f32; 4], k| l.check(&s0(), &a, k, 0.1, &FP).err();
+        assert_eq!(err([0.0, 0.5, 0.0, 0.0], D), Some(Infeasible::Acceleration)); // 5 m/s^2
         assert_eq!(
-            l.check(&s0(), &[0.0, 0.5, 0.0, 0.0], 0.1, &FP),
-            Err(Infeasible::Acceleration)
-        ); // 5 m/s^2
-        assert_eq!(
-            l.check(&s0(), &[0.0, 0.0, 0.0, -0.9], 0.1, &FP),
-            Err(Infeasible::Acceleration)
+            err([0.0, 0.0, 0.0, -0.9], D),
+            Some(Infeasible::Acceleration)
         ); // -9 m/s^2
         assert_eq!(
-            l.check(&s0(), &[0.31, 0.0, 0.0, 0.0], 0.1, &FP),
-            Err(Infeasible::LateralSpeed)
+            err([0.31, 0.0, 0.0, 0.0], D),
+            Some(Infeasible::LateralSpeed)
         );
         assert_eq!(
-            l.check(&s0(), &[f32::NAN, 0.0, 0.0, 0.0], 0.1, &FP),
-            Err(Infeasible::LateralSpeed)
+            err([f32::NAN, 0.0, 0.0, 0.0], D),
+            Some(Infeasible::LateralSpeed)
         );
         assert_eq!(
-            l.check(&s0(), &[0.0, f32::NAN, 0.0, 0.0], 0.1, &FP),
-            Err(Infeasible::Acceleration)
+            err([0.0, f32::NAN, 0.0, 0.0], D),
+            Some(Infeasible::Acceleration)
         );
-        let slow = JointState {
-            v_pred: 0.05,
+        // Velocity changes: 0.3 m/s in 0.1 s is 3 m/s^2 (fine), 0.5 is 5 m/s^2 (not).
+        assert_eq!(err([0.3, 0.0, 0.0, 0.0], V), None);
+        assert_eq!(err([0.5, 0.0, 0.0, 0.0], V), Some(Infeasible::LateralSpeed));
+        let fast = JointState {
+            pred: VehicleState {
+                vx: 2.9,
+                ..s0().pred
+            },
             ..s0()
         };
         assert_eq!(
-            l.check(&slow, &[0.0, -0.1, 0.0, 0.0], 0.1, &FP),
-            Err(Infeasible::NegativeSpeed)
+            l.check(&fast, &[0.2, 0.0, 0.0, 0.0], V, 0.1, &FP).err(),
+            Some(Infeasible::LateralSpeed)
+        ); // 3.1 m/s
+        let slow = JointState {
+            pred: VehicleState {
+                v: 0.05,
+                ..s0().pred
+            },
+            ..s0()
+        };
+        assert_eq!(
+            l.check(&slow, &[0.0, -0.1, 0.0, 0.0], D, 0.1, &FP).err(),
+            Some(Infeasible::NegativeSpeed)
         );
         // Reference right beside P: overlap.
         let beside = JointState {
-            x_ref: 5.0,
-            y_ref: 100.5,
+            reference: VehicleState {
+                x: 5.0,
+                y: 100.5,
+                ..s0().reference
+            },
             ..s0()
         };
         assert_eq!(
-            l.check(&beside, &[0.0; 4], 0.1, &FP),
-            Err(Infeasible::Overlap)
+            l.check(&beside, &[0.0; 4], D, 0.1, &FP).err(),
+            Some(Infeasible::Overlap)
         );
-        let c = l.clamp(&slow, &[0.5, -0.9, -0.5, 0.9], 0.1);
+        let c = l.clamp(&slow, &[0.5, -0.9, -0.5, 0.9], D, 0.1);
         assert_eq!(c, [0.3, -0.05, -0.3, 0.4]);
+        // Velocity changes clamp to 0.4 m/s per step, then to the speed limit.
+        let c = l.clamp(&fast, &[0.9, 0.0, -0.9, 0.0], V, 0.1);
+        assert!(
+            (c[0] - 0.1).abs() < 1e-6 && (c[2] + 0.4).abs() < 1e-6,
+            "{c:?}"
+        );
     }
 
     #[test]

@@ -60,6 +60,9 @@ enum Command {
         /// Vehicle ids name the same vehicle across files (windows that share traffic).
         #[arg(long)]
         ids_global: bool,
+        /// Estimate the SIMP features come from (CVAE rows always use the smoothed tracks).
+        #[arg(long, value_enum, default_value_t = scenecast::data::events::Inputs::Causal)]
+        simp_inputs: scenecast::data::events::Inputs,
     },
     /// Traffic statistics of NGSIM-format files (calibration of simulated against real traffic).
     Stats {
@@ -98,8 +101,9 @@ enum Command {
         #[arg(long, default_value = "held-out events")]
         title: String,
     },
-    /// Print a POST /predict body made from one recorded frame of NGSIM-format data (smoothed as
-    /// `prepare` smooths it), e.g. to replay real traffic against the server.
+    /// Print a POST /predict body made from one recorded frame of NGSIM-format data (the forward
+    /// filter's estimates up to that frame, as a planner's tracker knows them), e.g. to replay
+    /// real traffic against the server.
     Scene {
         /// Trajectory file, with `<name>.road.json` beside it.
         input: PathBuf,
@@ -177,11 +181,13 @@ fn main() -> anyhow::Result<()> {
             test_fraction,
             split_seed,
             ids_global,
+            simp_inputs,
         } => {
             let opts = scenecast::data::prepare::PrepareOptions {
                 test_fraction,
                 split_seed,
                 ids_global,
+                inputs: simp_inputs,
                 ..Default::default()
             };
             let s = scenecast::data::prepare::prepare(&inputs, road.as_deref(), &out, &opts)?;
@@ -254,7 +260,7 @@ fn main() -> anyhow::Result<()> {
             let tracks = scenecast::data::ngsim::read(&input)?;
             let traffic = scenecast::data::events::Traffic::new(road, &tracks, &Default::default());
             let scene = traffic
-                .scene(frame)
+                .causal_scene(frame)
                 .with_context(|| format!("no vehicles at frame {frame}"))?;
             let mut ys: Vec<f64> = scene.vehicles.iter().map(|v| v.y).collect();
             ys.sort_by(f64::total_cmp);

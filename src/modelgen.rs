@@ -7,7 +7,10 @@
 
 use crate::areas::{Area, MotionModel, N_AREAS};
 use crate::error::{Error, Result};
-use crate::features::{self, N_ACTION, N_LATENT, N_SIMP_FEATURES, SCHEMA_VERSION, SIMP_FEATURES};
+use crate::features::{
+    self, ActionKind, N_ACTION, N_LATENT, N_SIMP_FEATURES, SCHEMA_VERSION, SIMP_FEATURES,
+    StateLayout,
+};
 use crate::gmm::RAW_PER_COMPONENT;
 use crate::models::{DecoderSpec, Manifest, SimpSpec};
 use prost::Message;
@@ -169,7 +172,8 @@ fn simp_norm() -> (Vec<f32>, Vec<f32>) {
         .iter()
         .map(|n| match n.as_str() {
             "ego_speed" => (15.0, 8.0),
-            "ego_lane_width" => (3.6, 0.3),
+            s if s.ends_with("_mark") && s.contains("time") => (9.0, 2.5),
+            s if s.ends_with("_mark") => (1.8, 0.5),
             s if s.ends_with("_dy") => (0.0, 40.0),
             s if s.ends_with("_dx") => (0.0, 3.5),
             s if s.ends_with("_dv") => (0.0, 3.0),
@@ -231,19 +235,22 @@ fn simp_model(spec: &GenSpec) -> Vec<u8> {
 }
 
 /// Decoder: [condition, z] normalised -> 2 x (dense 128, tanh) -> dense -> action scale.
-fn decoder_model(spec: &GenSpec, kind: MotionModel, seed: u64) -> Vec<u8> {
+fn decoder_model(spec: &GenSpec, kind: MotionModel, layout: StateLayout, seed: u64) -> Vec<u8> {
     let mut b = Builder {
         nodes: vec![],
         inits: vec![],
         rng: ChaCha8Rng::seed_from_u64(seed),
     };
-    let names = features::condition_names(kind);
+    let names = features::condition_names(kind, layout);
     let (mut mean, mut std): (Vec<f32>, Vec<f32>) = names
         .iter()
         .map(|n| match n.as_str() {
             "v_pred" | "v_ref" => (15.0, 8.0),
             "dx_ref_pred" => (0.0, 3.5),
             "t_remaining" => (2.0, 1.2),
+            "vx_pred" | "vx_ref" | "ref_from_lane_centre" => (0.0, 0.5),
+            "pred_to_lane_centre" => (0.0, 1.5),
+            "pred_to_mark" => (1.5, 1.5),
             s if s.ends_with("_dy") || s == "dy_ref_pred" => (0.0, 40.0),
             s if s.ends_with("_dv") => (0.0, 3.0),
             _ => (0.5, 0.5),
@@ -268,25 +275,50 @@ fn decoder_model(spec: &GenSpec, kind: MotionModel, seed: u64) -> Vec<u8> {
         width = spec.decoder_hidden;
     }
     let raw = b.dense(&x, "dec_out", width, N_ACTION, 0.5, vec![0.0; N_ACTION]);
-    // Per-step action scale: lateral moves of centimetres, speed changes of a few cm/s; the
-    // lane-changing models drift P towards the target side.
-    let (dx_bias, scale) = match kind {
-        MotionModel::Keep => (0.0, [0.01, 0.05, 0.01, 0.05]),
-        _ => (0.05, [0.03, 0.08, 0.01, 0.08]),
+    // Per-step action scale: lateral moves of centimetres (or lateral speed changes of a few
+    // cm/s), speed changes of a few cm/s.
+    let scale = match (kind, layout.action_kind()) {
+        (MotionModel::Keep, _) => [0.01, 0.05, 0.01, 0.05],
+        (_, ActionKind::Displacement) => [0.03, 0.08, 0.01, 0.08],
+        (_, ActionKind::LateralVelocityChange) => [0.02, 0.08, 0.01, 0.08],
     };
     let s = b.constant("action.scale", &[N_ACTION], scale.to_vec());
     let scaled = b.op("Mul", &[&raw, &s], "action.scaled");
-    // A fixed linear path from the normalised condition steers P towards the reference's lane
-    // (entry 2 is x_ref - x_pred), so untrained lane changes still go the right way.
+    // A fixed linear path from the normalised condition steers the vehicles, so untrained
+    // roll-outs still go the right way without piling up redraws.
     let row = names.len() + N_LATENT;
     let mut skip = vec![0.0f32; row * N_ACTION];
-    skip[2 * N_ACTION] = dx_bias;
+    let index = |n: &str| names.iter().position(|m| m == n);
+    match layout.action_kind() {
+        // Paper: the lane-changing models drift P towards the target side (x_ref - x_pred).
+        ActionKind::Displacement => {
+            if let (false, Some(i)) = (kind == MotionModel::Keep, index("dx_ref_pred")) {
+                skip[i * N_ACTION] = 0.05;
+            }
+        }
+        // Lateral: a critically damped pull of each vehicle's lateral speed towards its lane
+        // centre (omega = 0.8 rad/s: dvx = dt (omega^2 e - 2 omega vx), within the default
+        // lateral-acceleration limit for a whole lane), in normalised units
+        // (pred_to_lane_centre / 1.5, ref_from_lane_centre / 0.5, vx / 0.5).
+        ActionKind::LateralVelocityChange => {
+            for (name, out, gain) in [
+                ("pred_to_lane_centre", 0, 0.064 * 1.5),
+                ("vx_pred", 0, -0.16 * 0.5),
+                ("ref_from_lane_centre", 2, -0.064 * 0.5),
+                ("vx_ref", 2, -0.16 * 0.5),
+            ] {
+                if let Some(i) = index(name) {
+                    skip[i * N_ACTION + out] = gain as f32;
+                }
+            }
+        }
+    }
     let w = b.constant("skip.weight", &[row, N_ACTION], skip);
     let zero = b.constant("skip.bias", &[N_ACTION], vec![0.0; N_ACTION]);
     b.nodes.push(node("Gemm", &[&c, &w, &zero], "skip", vec![]));
     b.op("Add", &[&scaled, "skip"], "action");
     b.finish(
-        kind.name(),
+        &format!("{}_{}", kind.name(), layout.name()),
         vec![value_info("cond_z", names.len() + N_LATENT)],
         value_info("action", N_ACTION),
     )
@@ -305,22 +337,31 @@ pub fn write_models(dir: &Path, spec: &GenSpec) -> Result<()> {
     };
     write("simp.onnx", simp_model(spec))?;
     let mut decoders = BTreeMap::new();
+    let mut paper_decoders = BTreeMap::new();
     for (i, kind) in MotionModel::ALL.into_iter().enumerate() {
-        let file = format!("{}_decoder.onnx", kind.name());
-        write(
-            &file,
-            decoder_model(spec, kind, spec.seed.wrapping_add(1 + i as u64)),
-        )?;
-        decoders.insert(
-            kind.name().to_string(),
-            DecoderSpec {
-                file,
-                input: "cond_z".into(),
-                output: "action".into(),
-                condition_names: features::condition_names(kind),
-                latent_dim: N_LATENT,
-            },
-        );
+        for layout in [StateLayout::Lateral, StateLayout::Paper] {
+            let (set, file) = match layout {
+                StateLayout::Lateral => (&mut decoders, format!("{}_decoder.onnx", kind.name())),
+                StateLayout::Paper if kind == MotionModel::PassNoTime => continue,
+                StateLayout::Paper => (
+                    &mut paper_decoders,
+                    format!("{}_paper_decoder.onnx", kind.name()),
+                ),
+            };
+            let seed = spec.seed.wrapping_add(1 + i as u64 + 10 * layout as u64);
+            write(&file, decoder_model(spec, kind, layout, seed))?;
+            set.insert(
+                kind.name().to_string(),
+                DecoderSpec {
+                    file,
+                    input: "cond_z".into(),
+                    output: "action".into(),
+                    layout,
+                    condition_names: features::condition_names(kind, layout),
+                    latent_dim: N_LATENT,
+                },
+            );
+        }
     }
     let manifest = Manifest {
         schema_version: SCHEMA_VERSION,
@@ -335,6 +376,7 @@ pub fn write_models(dir: &Path, spec: &GenSpec) -> Result<()> {
             n_components: spec.n_components,
         },
         decoders,
+        paper_decoders,
         extra: BTreeMap::from([(
             "note".to_string(),
             serde_json::Value::String(

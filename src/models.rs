@@ -7,7 +7,7 @@
 use crate::areas::MotionModel;
 use crate::cvae::Decoder;
 use crate::error::{Error, Result};
-use crate::features::{self, SCHEMA_VERSION, SIMP_FEATURES};
+use crate::features::{self, SCHEMA_VERSION, SIMP_FEATURES, StateLayout};
 use crate::simp::Simp;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -41,6 +41,8 @@ pub struct DecoderSpec {
     pub input: String,
     /// Action output name (shape [N, 4]).
     pub output: String,
+    /// The state layout of the condition (and so how the action is read).
+    pub layout: StateLayout,
     /// Names of the condition entries, as written by `features::condition_names`.
     pub condition_names: Vec<String>,
     /// Latent dimension.
@@ -62,6 +64,10 @@ pub struct Manifest {
     pub simp: SimpSpec,
     /// Decoders by motion-model name (`yield`, `pass`, `keep`, optionally `pass_notime`).
     pub decoders: BTreeMap<String, DecoderSpec>,
+    /// Optional ablation decoders on the paper's state (`yield`, `pass`, `keep`), which the
+    /// evaluation reports as the "paper state" rows; the service never serves them.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub paper_decoders: BTreeMap<String, DecoderSpec>,
     /// Anything else the trainer records (data summary and hash, seeds, held-out losses).
     #[serde(default, flatten)]
     pub extra: BTreeMap<String, serde_json::Value>,
@@ -91,30 +97,54 @@ impl Manifest {
             ));
         }
         for m in MotionModel::ALL {
-            if let Some(d) = self.decoders.get(m.name()) {
-                if d.condition_names != features::condition_names(m) {
+            match self.decoders.get(m.name()) {
+                Some(d) => check_decoder(m, d, StateLayout::Lateral)?,
+                None if m != MotionModel::PassNoTime => {
                     return Err(Error::Model(format!(
-                        "decoder `{}`: condition_names differ from this build",
+                        "manifest has no `{}` decoder",
                         m.name()
                     )));
                 }
-                if d.latent_dim != features::N_LATENT {
-                    return Err(Error::Model(format!(
-                        "decoder `{}`: latent_dim {} != {}",
-                        m.name(),
-                        d.latent_dim,
-                        features::N_LATENT
-                    )));
-                }
-            } else if m != MotionModel::PassNoTime {
-                return Err(Error::Model(format!(
-                    "manifest has no `{}` decoder",
-                    m.name()
-                )));
+                None => {}
             }
+        }
+        for (name, d) in &self.paper_decoders {
+            let m = MotionModel::ALL
+                .into_iter()
+                .find(|m| m.name() == name && *m != MotionModel::PassNoTime)
+                .ok_or_else(|| Error::Model(format!("paper decoder `{name}` is not a model")))?;
+            check_decoder(m, d, StateLayout::Paper)?;
         }
         Ok(())
     }
+}
+
+/// Checks one decoder entry: its layout and condition names are this build's.
+fn check_decoder(m: MotionModel, d: &DecoderSpec, layout: StateLayout) -> Result<()> {
+    if d.layout != layout {
+        return Err(Error::Model(format!(
+            "decoder `{}`: layout `{}`, expected `{}`",
+            m.name(),
+            d.layout.name(),
+            layout.name()
+        )));
+    }
+    if d.condition_names != features::condition_names(m, layout) {
+        return Err(Error::Model(format!(
+            "decoder `{}` ({}): condition_names differ from this build",
+            m.name(),
+            layout.name()
+        )));
+    }
+    if d.latent_dim != features::N_LATENT {
+        return Err(Error::Model(format!(
+            "decoder `{}`: latent_dim {} != {}",
+            m.name(),
+            d.latent_dim,
+            features::N_LATENT
+        )));
+    }
+    Ok(())
 }
 
 /// Clears the upper halves of the vector registers, which tract's AVX-512 kernels leave dirty.
@@ -268,6 +298,8 @@ pub struct ModelSet {
     pub simp: Simp,
     /// Lower-module decoders; `pass_notime` only if the directory has it.
     pub decoders: BTreeMap<MotionModel, Decoder>,
+    /// Ablation decoders on the paper's state, if the directory has them.
+    pub paper_decoders: BTreeMap<MotionModel, Decoder>,
 }
 
 impl ModelSet {
@@ -276,24 +308,43 @@ impl ModelSet {
         let manifest = Manifest::read(&dir.join("manifest.json"))?;
         manifest.check_schema()?;
         let simp = Simp::load(dir, &manifest.simp)?;
-        let mut decoders = BTreeMap::new();
-        for m in MotionModel::ALL {
-            if let Some(spec) = manifest.decoders.get(m.name()) {
-                decoders.insert(m, Decoder::load(dir, m, spec)?);
+        let load = |specs: &BTreeMap<String, DecoderSpec>| -> Result<BTreeMap<_, _>> {
+            let mut out = BTreeMap::new();
+            for m in MotionModel::ALL {
+                if let Some(spec) = specs.get(m.name()) {
+                    out.insert(m, Decoder::load(dir, m, spec)?);
+                }
             }
-        }
+            Ok(out)
+        };
+        let decoders = load(&manifest.decoders)?;
+        let paper_decoders = load(&manifest.paper_decoders)?;
         Ok(ModelSet {
             manifest,
             dir: dir.to_path_buf(),
             simp,
             decoders,
+            paper_decoders,
         })
     }
 
-    /// The decoder of a motion model.
+    /// The served decoder of a motion model.
     pub fn decoder(&self, m: MotionModel) -> Result<&Decoder> {
-        self.decoders
-            .get(&m)
-            .ok_or_else(|| Error::Model(format!("no `{}` decoder loaded", m.name())))
+        self.decoder_in(m, StateLayout::Lateral)
+    }
+
+    /// The decoder of a motion model in a layout (the paper layout only for the ablation).
+    pub fn decoder_in(&self, m: MotionModel, layout: StateLayout) -> Result<&Decoder> {
+        let set = match layout {
+            StateLayout::Lateral => &self.decoders,
+            StateLayout::Paper => &self.paper_decoders,
+        };
+        set.get(&m).ok_or_else(|| {
+            Error::Model(format!(
+                "no `{}` decoder loaded for the {} state",
+                m.name(),
+                layout.name()
+            ))
+        })
     }
 }

@@ -145,7 +145,10 @@ impl Predictor {
             plans.iter().map(|_| Mutex::new(None)).collect();
         let run_group = |group: &[(usize, usize)]| -> Result<Vec<SampledArea>> {
             let (t0, a0) = group[0];
-            let decoder = self.models.decoder(plans[t0].areas[a0].area.model())?;
+            let decoders = sampler::Decoders {
+                area: self.models.decoder(plans[t0].areas[a0].area.model())?,
+                keep: self.models.decoder(MotionModel::Keep)?,
+            };
             let group_tasks: Vec<AreaTask> = group
                 .iter()
                 .map(|&(t, a)| {
@@ -156,14 +159,13 @@ impl Predictor {
                         pred: plan.pred,
                         n: plan.n[a],
                         horizon_steps: req.horizon_steps,
-                        length: sampler::RolloutLength::UntilTtlc,
                         seed: sampler::task_seed(req.seed, t, a),
                     }
                 })
                 .collect();
             // The response parts made of the samples are built here, on the worker, so that
             // they are balanced with the sampling rather than left to a serial tail.
-            Ok(sampler::sample_group(&group_tasks, decoder, &req.sampler)?
+            Ok(sampler::sample_group(&group_tasks, decoders, &req.sampler)?
                 .iter()
                 .map(|s| sampled_area(Some(s), &req.output))
                 .collect())
@@ -242,15 +244,17 @@ impl Predictor {
     }
 }
 
-/// Decoder rows a task is expected to cost: its samples times the steps each rolls out (the
-/// whole horizon for keep, the mean TTLC within the horizon for a lane change).
+/// Decoder rows a task is expected to cost: every sample rolls out the whole horizon, a pass
+/// with two rows per step after its insertion (at the mean TTLC).
 fn expected_rows(plan: &TargetPlan, a: usize, horizon_steps: usize) -> f64 {
-    let steps = if plan.areas[a].area.model() == MotionModel::Keep {
-        horizon_steps as f64
-    } else {
-        (plan.simp.gmms[a].marginal_t().mean() / DT).clamp(1.0, horizon_steps as f64)
+    let h = horizon_steps as f64;
+    let after_pass = match plan.areas[a].area.model() {
+        MotionModel::Pass | MotionModel::PassNoTime => {
+            h - (plan.simp.gmms[a].marginal_t().mean() / DT).clamp(0.0, h)
+        }
+        _ => 0.0,
     };
-    plan.n[a] as f64 * steps
+    plan.n[a] as f64 * (h + after_pass)
 }
 
 /// A job of the worker queue.
@@ -347,6 +351,7 @@ fn sample_json(t: &Trajectory, out: &OutputOptions) -> Sample {
     Sample {
         ttlc: t.ttlc as f32,
         reached: t.reached,
+        insertion_step: t.insertion_step.map(|k| k as u32),
         pred: track(&t.pred, out),
         reference: out.include_reference.then(|| track(&t.reference, out)),
     }

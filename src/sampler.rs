@@ -1,20 +1,26 @@
 //! Algorithm 1 of the paper: sample joint trajectories of P and its reference vehicle.
 //!
 //! For each area with `n_a > 0` samples ([`allocate`]), every sample draws T from the area's
-//! TTLC distribution, rolls out `min(T, horizon)` seconds with the area's decoder, redrawing
-//! infeasible actions, and is redrawn whole when its final state has density below epsilon
-//! under p(y_s | y_t = T). All samples of an area go through the decoder together, one call per
-//! step (plus one per redraw round of the rows that failed). Every redo is bounded and counted.
+//! TTLC distribution and rolls out the whole horizon: with the area's decoder until it inserts
+//! (at the first step at or after T where P's centre is past the lane mark; the
+//! pass-without-time ablation, which does not see T, at the first step past the mark), then
+//! with the keep decoder in the target lane — behind the reference for yield; for pass behind
+//! the reference's leader (virtual if none), the reference now following P. Infeasible actions
+//! are redrawn, and a sample is redrawn whole when its state at step T has density below
+//! epsilon under p(y_s | y_t = T) or its vehicles still overlap. All rows of one decoder go
+//! through it together, one call per step (plus one per redraw round of the rows that
+//! failed). Every redo is bounded and counted. See docs/motion-models.md.
 //!
 //! Randomness comes from one ChaCha stream per (target, area) task seeded from the request seed,
 //! so results do not depend on how tasks are spread over worker threads.
 
-use crate::areas::{Agent, InsertionArea, MotionModel};
-use crate::cvae::Decoder;
+use crate::areas::{Agent, InsertionArea, LaneGeometry, MotionModel, NEIGHBOUR_RANGE_M};
+use crate::cvae::{Decoder, DecoderSession};
 use crate::error::Result;
-use crate::features::{self, JointState, N_ACTION, Observed};
+use crate::features::{self, JointState, N_ACTION, Observed, VehicleState};
 use crate::gmm::{Gmm1, Gmm2};
 use crate::kinematics::{self, Footprints, Limits};
+use crate::scene::{DEFAULT_LENGTH_M, DEFAULT_WIDTH_M};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
@@ -100,13 +106,17 @@ impl Redraws {
     }
 }
 
-/// One sampled joint trajectory; point k is at time (k + 1) * dt.
+/// One sampled joint trajectory; point k is at time (k + 1) * dt, over the whole horizon.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Trajectory {
     /// The sampled time to lane change T (s); for keep, the horizon.
     pub ttlc: f64,
-    /// Whether T falls within the horizon (the trajectory ends at the crossing).
+    /// Whether T falls within the horizon (the final-state check applied at step T).
     pub reached: bool,
+    /// Index of the first point after the insertion into the target lane (points before it
+    /// come from the lane-change model, from it on from the keep model); `None` for keep and
+    /// for samples that did not insert within the horizon.
+    pub insertion_step: Option<usize>,
     /// P's (x, y, speed) per step.
     pub pred: Vec<[f32; 3]>,
     /// The reference vehicle's (x, y, speed) per step.
@@ -124,20 +134,8 @@ impl Trajectory {
     }
 }
 
-/// How long each roll-out runs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum RolloutLength {
-    /// Algorithm 1 as served: min(T, horizon); the final state is checked at T.
-    #[default]
-    UntilTtlc,
-    /// The paper's evaluation protocol: the whole horizon whatever T is, the decoder's time
-    /// input floored at one step once T has passed; the final-state check applies at step T
-    /// when T falls within the horizon.
-    Horizon,
-}
-
 /// Samples of one area.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Default)]
 pub struct AreaSamples {
     /// The trajectories, in draw order.
     pub samples: Vec<Trajectory>,
@@ -191,6 +189,16 @@ fn ttlc_steps(ttlc: f64) -> usize {
     ((ttlc / DT - 1e-9).ceil() as usize).max(1)
 }
 
+/// The decoders a group of areas rolls out with.
+#[derive(Clone, Copy)]
+pub struct Decoders<'a> {
+    /// The areas' motion model (the keep decoder itself for keep areas).
+    pub area: &'a Decoder,
+    /// The keep decoder, which carries lane-change samples on after their insertion; it must
+    /// have the area decoder's layout.
+    pub keep: &'a Decoder,
+}
+
 /// Everything the sampler needs for one area of one target.
 pub struct AreaTask<'a> {
     /// The area, with its reference and observed vehicles.
@@ -203,23 +211,84 @@ pub struct AreaTask<'a> {
     pub n: usize,
     /// Horizon in steps.
     pub horizon_steps: usize,
-    /// Roll-out length rule.
-    pub length: RolloutLength,
     /// Stream seed ([`task_seed`]).
     pub seed: u64,
 }
 
-/// Per-sample rollout bookkeeping.
+/// Which motion a sample is in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Phase {
+    /// Changing lane with the area's decoder.
+    Change,
+    /// Keeping its lane behind the reference (keep areas; yield after the insertion).
+    BehindReference,
+    /// After a pass: P behind its new leader, the reference behind P.
+    BehindNewLeader,
+}
+
+/// A decoder row: which pair of vehicles it moves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Role {
+    /// P and the reference, with the area's decoder.
+    Change,
+    /// P behind the reference (keep decoder).
+    PredBehindReference,
+    /// P behind its new leader (keep decoder).
+    PredBehindLeader,
+    /// The reference behind P (keep decoder); only the follower's part of the action is used.
+    ReferenceBehindPred,
+}
+
+/// Why a trajectory must be drawn again.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Failure {
+    Overlap,
+    FinalState,
+}
+
+/// Per-sample roll-out bookkeeping.
 struct Rollout {
     ttlc: f64,
-    steps: usize,
-    reached: bool,
+    /// Step at which T falls (the final-state check), when within the horizon.
+    check_step: Option<usize>,
     attempt: u32,
     step_redraws: u32,
-    state: JointState,
-    overlapped: bool,
+    phase: Phase,
+    p: VehicleState,
+    r: VehicleState,
+    /// P's new leader after a pass.
+    l: VehicleState,
+    inserted: Option<usize>,
+    failure: Option<Failure>,
+    /// Stopped early to be drawn again.
+    stopped: bool,
     pred: Vec<[f32; 3]>,
     reference: Vec<[f32; 3]>,
+}
+
+impl Rollout {
+    fn joint(&self, role: Role) -> JointState {
+        let (pred, reference) = match role {
+            Role::Change | Role::PredBehindReference => (self.p, self.r),
+            Role::PredBehindLeader => (self.p, self.l),
+            Role::ReferenceBehindPred => (self.r, self.p),
+        };
+        JointState { pred, reference }
+    }
+
+    fn apply(&mut self, role: Role, next: &JointState) {
+        match role {
+            Role::Change | Role::PredBehindReference => {
+                self.p = next.pred;
+                self.r = next.reference;
+            }
+            Role::PredBehindLeader => {
+                self.p = next.pred;
+                self.l = next.reference;
+            }
+            Role::ReferenceBehindPred => self.r = next.pred,
+        }
+    }
 }
 
 fn draw_z(rng: &mut ChaCha8Rng, out: &mut [f32]) {
@@ -232,7 +301,13 @@ fn draw_z(rng: &mut ChaCha8Rng, out: &mut [f32]) {
 struct TaskRun<'t, 'a> {
     task: &'t AreaTask<'a>,
     reference: Agent,
-    footprints: Footprints,
+    /// P's leader after a pass: the reference's leader (None: a virtual one).
+    new_leader: Option<Agent>,
+    /// Footprints of P, the reference and the new leader.
+    fp_pred: (f64, f64),
+    fp_ref: (f64, f64),
+    fp_leader: (f64, f64),
+    keep_geometry: LaneGeometry,
     ttlc: Gmm1,
     rng: ChaCha8Rng,
     redraws: Redraws,
@@ -241,22 +316,11 @@ struct TaskRun<'t, 'a> {
     roll: Vec<Rollout>,
 }
 
-/// Charges one decoder call to every task that has a row in it (rows are task-major).
-fn charge_call(runs: &mut [TaskRun], rows: impl Iterator<Item = usize>) {
-    let mut last = usize::MAX;
-    for t in rows {
-        if t != last {
-            runs[t].redraws.decoder_calls += 1;
-            last = t;
-        }
-    }
-}
-
 impl TaskRun<'_, '_> {
     /// Draws T for one sample: the TTLC marginal, redrawn outside [dt, max_ttlc], then clamped.
-    /// Keep has no lane change and rolls out the whole horizon.
-    fn draw_ttlc(&mut self, model: MotionModel, horizon: f64, opts: &SamplerOptions) -> f64 {
-        if model == MotionModel::Keep {
+    /// Keep has no lane change: T is the horizon.
+    fn draw_ttlc(&mut self, keep: bool, horizon: f64, opts: &SamplerOptions) -> f64 {
+        if keep {
             return horizon;
         }
         for _ in 0..=opts.max_ttlc_redraws {
@@ -269,31 +333,216 @@ impl TaskRun<'_, '_> {
         self.redraws.ttlc_clamped += 1;
         self.ttlc.mean().clamp(DT, opts.max_ttlc)
     }
+
+    fn footprints(&self, role: Role) -> Footprints {
+        let (pred, reference) = match role {
+            Role::Change | Role::PredBehindReference => (self.fp_pred, self.fp_ref),
+            Role::PredBehindLeader => (self.fp_pred, self.fp_leader),
+            Role::ReferenceBehindPred => (self.fp_ref, self.fp_pred),
+        };
+        Footprints { pred, reference }
+    }
+
+    /// P's new leader when a pass inserts at time `t`: the reference's leader at constant
+    /// speed if it is still ahead of P, else a virtual one [`NEIGHBOUR_RANGE_M`] ahead.
+    fn leader_at(&self, p: &VehicleState, t: f64) -> VehicleState {
+        match self.new_leader {
+            Some(a) if a.y + a.speed * t > p.y => VehicleState {
+                x: a.x,
+                y: a.y + a.speed * t,
+                v: a.speed,
+                vx: 0.0,
+            },
+            _ => VehicleState {
+                x: self.keep_geometry.centre,
+                y: p.y + NEIGHBOUR_RANGE_M,
+                v: p.v,
+                vx: 0.0,
+            },
+        }
+    }
+}
+
+/// One decoder's rows of a step and the buffers they go through, reused step after step.
+#[derive(Default)]
+struct Batch {
+    rows: Vec<(usize, usize, Role)>,
+    input: Vec<f32>,
+    actions: Vec<f32>,
+    next: Vec<Option<JointState>>,
+    bad: Vec<usize>,
+    again: Vec<f32>,
+    redrawn: Vec<f32>,
+}
+
+/// Charges one decoder call to every task that has a row in it (rows are task-major).
+fn charge_call(runs: &mut [TaskRun], tasks: impl Iterator<Item = usize>) {
+    let mut last = usize::MAX;
+    for t in tasks {
+        if t != last {
+            runs[t].redraws.decoder_calls += 1;
+            last = t;
+        }
+    }
+}
+
+impl Batch {
+    /// Decodes this step's rows, redraws infeasible actions, clamps what is left, and leaves the
+    /// next joint state of every row in `self.next`.
+    fn run(
+        &mut self,
+        decoder: &Decoder,
+        session: &mut DecoderSession<'_>,
+        runs: &mut [TaskRun],
+        t_now: f64,
+        opts: &SamplerOptions,
+    ) -> Result<()> {
+        let model = decoder.kind();
+        let layout = decoder.layout();
+        let kind = decoder.action_kind();
+        let (cl, rl) = (decoder.cond_len(), decoder.row_len());
+        let rows = &self.rows;
+        self.input.clear();
+        self.input.resize(rows.len() * rl, 0.0);
+        let mut last_task = usize::MAX;
+        let mut observed: [Option<Observed>; 2] = [None, None];
+        for (k, &(t, i, role)) in rows.iter().enumerate() {
+            let run = &mut runs[t];
+            if t != last_task {
+                // The other vehicles, propagated at constant speed to this step.
+                observed = run.task.area.observed.map(|o| {
+                    o.map(|o| Observed {
+                        y: o.y + o.speed * t_now,
+                        speed: o.speed,
+                    })
+                });
+                last_task = t;
+            }
+            let r = &run.roll[i];
+            let geometry = if role == Role::Change {
+                run.task.area.geometry()
+            } else {
+                run.keep_geometry
+            };
+            let (cond, z) = self.input[k * rl..(k + 1) * rl].split_at_mut(cl);
+            features::cvae_condition(
+                model,
+                layout,
+                &r.joint(role),
+                &geometry,
+                &observed,
+                // Past T the decoder keeps seeing one step left until P has crossed.
+                (r.ttlc - t_now).max(DT),
+                cond,
+            );
+            draw_z(&mut run.rng, z);
+        }
+        session.decode_into(rows.len(), &self.input, &mut self.actions)?;
+        charge_call(runs, rows.iter().map(|r| r.0));
+        self.next.clear();
+        self.next.resize(rows.len(), None);
+        let side = |runs: &[TaskRun], t: usize, role: Role| {
+            if role == Role::Change {
+                runs[t].task.area.geometry().side
+            } else {
+                1.0
+            }
+        };
+        let check =
+            |k: usize, actions: &[f32], next: &mut [Option<JointState>], runs: &[TaskRun]| {
+                let (t, i, role) = rows[k];
+                let a: [f32; N_ACTION] = std::array::from_fn(|c| actions[k * N_ACTION + c]);
+                let a = features::action_to_road(layout, side(runs, t, role), &a);
+                let s = runs[t].roll[i].joint(role);
+                match opts
+                    .limits
+                    .check(&s, &a, kind, DT, &runs[t].footprints(role))
+                {
+                    Ok(n) => {
+                        next[k] = Some(n);
+                        true
+                    }
+                    Err(_) => false,
+                }
+            };
+        self.bad.clear();
+        for k in 0..rows.len() {
+            if !check(k, &self.actions, &mut self.next, runs) {
+                self.bad.push(k);
+            }
+        }
+        let mut attempt = 0;
+        while !self.bad.is_empty() && attempt < opts.max_step_redraws {
+            attempt += 1;
+            // The same conditions with fresh z.
+            self.again.clear();
+            self.again.resize(self.bad.len() * rl, 0.0);
+            for (q, &k) in self.bad.iter().enumerate() {
+                let (t, i, _) = rows[k];
+                let run = &mut runs[t];
+                run.redraws.step += 1;
+                run.roll[i].step_redraws += 1;
+                let (cond, z) = self.again[q * rl..(q + 1) * rl].split_at_mut(cl);
+                cond.copy_from_slice(&self.input[k * rl..k * rl + cl]);
+                draw_z(&mut run.rng, z);
+            }
+            session.decode_into(self.bad.len(), &self.again, &mut self.redrawn)?;
+            charge_call(runs, self.bad.iter().map(|&k| rows[k].0));
+            for (q, &k) in self.bad.iter().enumerate() {
+                self.actions[k * N_ACTION..(k + 1) * N_ACTION]
+                    .copy_from_slice(&self.redrawn[q * N_ACTION..(q + 1) * N_ACTION]);
+            }
+            let (actions, next) = (&self.actions, &mut self.next);
+            self.bad.retain(|&k| !check(k, actions, next, runs));
+        }
+        for &k in &self.bad {
+            // Redraws ran out: clamp into the limits; an overlap that remains marks the whole
+            // trajectory for the outer redraw.
+            let (t, i, role) = rows[k];
+            let run = &mut runs[t];
+            run.redraws.step_clamped += 1;
+            let a: [f32; N_ACTION] = std::array::from_fn(|c| self.actions[k * N_ACTION + c]);
+            let a = features::action_to_road(layout, side(runs, t, role), &a);
+            let run = &mut runs[t];
+            let s = run.roll[i].joint(role);
+            let n = kinematics::step(&s, &opts.limits.clamp(&s, &a, kind, DT), kind, DT);
+            if kinematics::overlaps(&n, &run.footprints(role)) {
+                run.roll[i].failure.get_or_insert(Failure::Overlap);
+            }
+            self.next[k] = Some(n);
+        }
+        Ok(())
+    }
 }
 
 /// Runs Algorithm 1 for one area.
 pub fn sample_area(
     task: &AreaTask<'_>,
-    decoder: &Decoder,
+    decoders: Decoders<'_>,
     opts: &SamplerOptions,
 ) -> Result<AreaSamples> {
-    let mut out = sample_group(std::slice::from_ref(task), decoder, opts)?;
-    Ok(out.remove(0))
+    let mut out = sample_group(std::slice::from_ref(task), decoders, opts)?;
+    Ok(out.pop().unwrap_or_default())
 }
 
 /// Runs Algorithm 1 for several areas that share a motion model, in lockstep: at every step
-/// the rows of all their samples go through the decoder in one call. Each task keeps its own
+/// the rows of all their samples go through each decoder in one call. Each task keeps its own
 /// random stream and draws in the same order as it would alone, so the result of a task does
 /// not depend on which tasks share its group.
 pub fn sample_group(
     tasks: &[AreaTask<'_>],
-    decoder: &Decoder,
+    decoders: Decoders<'_>,
     opts: &SamplerOptions,
 ) -> Result<Vec<AreaSamples>> {
-    let model = decoder.kind();
-    let cl = decoder.cond_len();
-    let rl = decoder.row_len();
-    let mut session = decoder.session()?;
+    let model = decoders.area.kind();
+    let is_keep = model == MotionModel::Keep;
+    let mut area_session = decoders.area.session()?;
+    let mut keep_session = if is_keep {
+        None
+    } else {
+        Some(decoders.keep.session()?)
+    };
+    let footprint = |a: &Agent| (a.length, a.width);
     let mut runs: Vec<TaskRun> = tasks
         .iter()
         .filter_map(|task| {
@@ -301,9 +550,16 @@ pub fn sample_group(
             Some(TaskRun {
                 task,
                 reference,
-                footprints: Footprints {
-                    pred: (task.pred.length, task.pred.width),
-                    reference: (reference.length, reference.width),
+                new_leader: task.area.observed[1].filter(|_| !is_keep),
+                fp_pred: footprint(&task.pred),
+                fp_ref: footprint(&reference),
+                fp_leader: task.area.observed[1]
+                    .map(|a| footprint(&a))
+                    .unwrap_or((DEFAULT_LENGTH_M, DEFAULT_WIDTH_M)),
+                keep_geometry: LaneGeometry {
+                    side: 1.0,
+                    centre: task.area.target_lane_centre,
+                    mark: None,
                 },
                 ttlc: task.gmm.marginal_t(),
                 rng: ChaCha8Rng::seed_from_u64(task.seed),
@@ -315,222 +571,175 @@ pub fn sample_group(
         })
         .collect();
 
-    // Buffers reused by every step of every round. Rows of the combined batch are
-    // (task, rollout), task-major; decoder input rows are the condition, then z.
-    let mut rows: Vec<(usize, usize)> = Vec::new();
-    let mut input: Vec<f32> = Vec::new();
-    let mut actions: Vec<f32> = Vec::new();
-    let mut next: Vec<Option<JointState>> = Vec::new();
-    let mut bad: Vec<usize> = Vec::new();
-    let mut again: Vec<f32> = Vec::new();
-    let mut redrawn: Vec<f32> = Vec::new();
+    let mut change = Batch::default();
+    let mut follow = Batch::default();
     for round in 0..=opts.max_sample_redraws {
         if runs.iter().all(|r| r.pending.is_empty()) {
             break;
         }
+        let last_round = round == opts.max_sample_redraws;
         for run in runs.iter_mut() {
-            let horizon = run.task.horizon_steps as f64 * DT;
+            let h = run.task.horizon_steps;
             let mut roll = Vec::with_capacity(run.pending.len());
             for _ in 0..run.pending.len() {
-                let ttlc = run.draw_ttlc(model, horizon, opts);
-                let steps = match run.task.length {
-                    RolloutLength::UntilTtlc => ttlc_steps(ttlc).min(run.task.horizon_steps),
-                    RolloutLength::Horizon => run.task.horizon_steps,
-                };
+                let ttlc = run.draw_ttlc(is_keep, h as f64 * DT, opts);
+                let t_steps = if is_keep { h } else { ttlc_steps(ttlc) };
                 roll.push(Rollout {
                     ttlc,
-                    steps,
-                    reached: ttlc <= horizon + 1e-9,
+                    check_step: (t_steps <= h).then_some(t_steps),
                     attempt: round + 1,
                     step_redraws: 0,
-                    state: JointState::new(&run.task.pred, &run.reference),
-                    overlapped: false,
-                    pred: Vec::with_capacity(steps),
-                    reference: Vec::with_capacity(steps),
+                    phase: if is_keep {
+                        Phase::BehindReference
+                    } else {
+                        Phase::Change
+                    },
+                    p: VehicleState::of(&run.task.pred),
+                    r: VehicleState::of(&run.reference),
+                    l: VehicleState::default(),
+                    inserted: None,
+                    failure: None,
+                    stopped: false,
+                    pred: Vec::with_capacity(h),
+                    reference: Vec::with_capacity(h),
                 });
             }
             run.roll = roll;
         }
         let max_steps = runs
             .iter()
-            .flat_map(|r| r.roll.iter().map(|x| x.steps))
+            .filter(|r| !r.roll.is_empty())
+            .map(|r| r.task.horizon_steps)
             .max()
             .unwrap_or(0);
         for j in 0..max_steps {
             let t_now = j as f64 * DT;
-            rows.clear();
+            change.rows.clear();
+            follow.rows.clear();
             for (t, run) in runs.iter().enumerate() {
-                rows.extend(
-                    (0..run.roll.len())
-                        .filter(|&i| run.roll[i].steps > j)
-                        .map(|i| (t, i)),
-                );
-            }
-            input.clear();
-            input.resize(rows.len() * rl, 0.0);
-            let mut last_task = usize::MAX;
-            let mut observed: [Option<Observed>; 2] = [None, None];
-            for (k, &(t, i)) in rows.iter().enumerate() {
-                let run = &mut runs[t];
-                if t != last_task {
-                    // The other vehicles, propagated at constant speed to this step.
-                    observed = run.task.area.observed.map(|o| {
-                        o.map(|o| Observed {
-                            y: o.y + o.speed * t_now,
-                            speed: o.speed,
-                        })
-                    });
-                    last_task = t;
+                if j >= run.task.horizon_steps {
+                    continue;
                 }
-                let r = &run.roll[i];
-                let (cond, z) = input[k * rl..(k + 1) * rl].split_at_mut(cl);
-                features::cvae_condition(
-                    model,
-                    &r.state,
-                    &observed,
-                    // Past T (evaluation roll-outs only) the decoder keeps seeing one step left.
-                    if r.ttlc > t_now { r.ttlc - t_now } else { DT },
-                    cond,
-                );
-                draw_z(&mut run.rng, z);
-            }
-            session.decode_into(rows.len(), &input, &mut actions)?;
-            charge_call(&mut runs, rows.iter().map(|r| r.0));
-            next.clear();
-            next.resize(rows.len(), None);
-            let check =
-                |k: usize, actions: &[f32], next: &mut [Option<JointState>], runs: &[TaskRun]| {
-                    let (t, i) = rows[k];
-                    let a: [f32; N_ACTION] = std::array::from_fn(|c| actions[k * N_ACTION + c]);
-                    match opts
-                        .limits
-                        .check(&runs[t].roll[i].state, &a, DT, &runs[t].footprints)
-                    {
-                        Ok(s) => {
-                            next[k] = Some(s);
-                            true
+                for (i, r) in run.roll.iter().enumerate().filter(|(_, r)| !r.stopped) {
+                    match r.phase {
+                        Phase::Change => change.rows.push((t, i, Role::Change)),
+                        Phase::BehindReference => {
+                            follow.rows.push((t, i, Role::PredBehindReference))
                         }
-                        Err(_) => false,
+                        Phase::BehindNewLeader => {
+                            follow.rows.push((t, i, Role::PredBehindLeader));
+                            follow.rows.push((t, i, Role::ReferenceBehindPred));
+                        }
                     }
-                };
-            bad.clear();
-            bad.extend((0..rows.len()).filter(|&k| !check(k, &actions, &mut next, &runs)));
-            let mut attempt = 0;
-            while !bad.is_empty() && attempt < opts.max_step_redraws {
-                attempt += 1;
-                // The same conditions with fresh z.
-                again.clear();
-                again.resize(bad.len() * rl, 0.0);
-                for (r, &k) in bad.iter().enumerate() {
-                    let (t, i) = rows[k];
-                    let run = &mut runs[t];
-                    run.redraws.step += 1;
-                    run.roll[i].step_redraws += 1;
-                    let (cond, z) = again[r * rl..(r + 1) * rl].split_at_mut(cl);
-                    cond.copy_from_slice(&input[k * rl..k * rl + cl]);
-                    draw_z(&mut run.rng, z);
                 }
-                session.decode_into(bad.len(), &again, &mut redrawn)?;
-                charge_call(&mut runs, bad.iter().map(|&k| rows[k].0));
-                for (r, &k) in bad.iter().enumerate() {
-                    actions[k * N_ACTION..(k + 1) * N_ACTION]
-                        .copy_from_slice(&redrawn[r * N_ACTION..(r + 1) * N_ACTION]);
-                }
-                bad.retain(|&k| !check(k, &actions, &mut next, &runs));
             }
-            for &k in &bad {
-                // Redraws ran out: clamp into the limits; an overlap that remains marks the whole
-                // trajectory for the outer redraw.
-                let (t, i) = rows[k];
-                let run = &mut runs[t];
-                run.redraws.step_clamped += 1;
-                let a: [f32; N_ACTION] = std::array::from_fn(|c| actions[k * N_ACTION + c]);
-                let r = &mut run.roll[i];
-                let a = opts.limits.clamp(&r.state, &a, DT);
-                let s = kinematics::step(&r.state, &a, DT);
-                let fp = run.footprints;
-                if kinematics::overlap(s.x_pred, s.y_pred, fp.pred, s.x_ref, s.y_ref, fp.reference)
-                {
-                    r.overlapped = true;
-                }
-                next[k] = Some(s);
+            if !change.rows.is_empty() {
+                change.run(decoders.area, &mut area_session, &mut runs, t_now, opts)?;
             }
-            for (k, &(t, i)) in rows.iter().enumerate() {
-                let r = &mut runs[t].roll[i];
-                let s = next[k].unwrap_or(r.state);
-                r.state = s;
-                r.pred
-                    .push([s.x_pred as f32, s.y_pred as f32, s.v_pred as f32]);
-                r.reference
-                    .push([s.x_ref as f32, s.y_ref as f32, s.v_ref as f32]);
+            if !follow.rows.is_empty() {
+                let session = keep_session.as_mut().unwrap_or(&mut area_session);
+                follow.run(decoders.keep, session, &mut runs, t_now, opts)?;
+            }
+            for batch in [&change, &follow] {
+                for (k, &(t, i, role)) in batch.rows.iter().enumerate() {
+                    if let Some(n) = batch.next[k] {
+                        runs[t].roll[i].apply(role, &n);
+                    }
+                }
+            }
+            let step = j + 1;
+            let t_then = step as f64 * DT;
+            for run in runs.iter_mut() {
+                if j >= run.task.horizon_steps {
+                    continue;
+                }
+                let geometry = run.task.area.geometry();
+                let mut roll = std::mem::take(&mut run.roll);
+                for r in roll.iter_mut().filter(|r| !r.stopped) {
+                    r.pred.push([r.p.x as f32, r.p.y as f32, r.p.v as f32]);
+                    r.reference.push([r.r.x as f32, r.r.y as f32, r.r.v as f32]);
+                    if r.check_step == Some(step) {
+                        let ys = r.p.y - r.r.y;
+                        if run.task.gmm.conditional_density_s_given_t(ys, r.ttlc)
+                            < opts.final_density_epsilon
+                        {
+                            r.failure.get_or_insert(Failure::FinalState);
+                        }
+                    }
+                    if r.phase == Phase::Change {
+                        let timed = !model.uses_time() || r.check_step.is_some_and(|c| step >= c);
+                        let crossed = geometry
+                            .mark
+                            .is_some_and(|m| geometry.side * (r.p.x - m) >= 0.0);
+                        if timed && crossed {
+                            r.inserted = Some(step);
+                            if model == MotionModel::Yield {
+                                r.phase = Phase::BehindReference;
+                            } else {
+                                r.phase = Phase::BehindNewLeader;
+                                r.l = run.leader_at(&r.p, t_then);
+                            }
+                        }
+                    }
+                    // A failed sample stops at once unless this is its last chance.
+                    if r.failure.is_some() && !last_round {
+                        r.stopped = true;
+                    }
+                }
+                run.roll = roll;
             }
         }
-        let last_round = round == opts.max_sample_redraws;
         for run in runs.iter_mut() {
             let mut still = Vec::new();
             let roll = std::mem::take(&mut run.roll);
             let pending = std::mem::take(&mut run.pending);
             for (r, slot) in roll.into_iter().zip(pending) {
-                let fails_final = r.reached && {
-                    // The state at step T: the last one, unless the roll-out ran past T.
-                    let k = ttlc_steps(r.ttlc).min(r.pred.len()) - 1;
-                    let ys = (r.pred[k][1] - r.reference[k][1]) as f64;
-                    run.task.gmm.conditional_density_s_given_t(ys, r.ttlc)
-                        < opts.final_density_epsilon
-                };
-                if (r.overlapped || fails_final) && !last_round {
-                    if r.overlapped {
-                        run.redraws.overlap += 1;
-                    } else {
-                        run.redraws.final_state += 1;
+                match r.failure {
+                    Some(f) if !last_round => {
+                        match f {
+                            Failure::Overlap => run.redraws.overlap += 1,
+                            Failure::FinalState => run.redraws.final_state += 1,
+                        }
+                        still.push(slot);
                     }
-                    still.push(slot);
-                } else {
-                    if r.overlapped || fails_final {
-                        run.redraws.exhausted += 1;
+                    f => {
+                        run.redraws.exhausted += f.is_some() as u64;
+                        run.done[slot] = Some(r);
                     }
-                    run.done[slot] = Some(r);
                 }
             }
             run.pending = still;
         }
     }
-    let mut by_task: Vec<Option<AreaSamples>> = tasks.iter().map(|_| None).collect();
     let mut runs_iter = runs.into_iter();
-    for (slot, task) in by_task.iter_mut().zip(tasks) {
+    let mut out = Vec::with_capacity(tasks.len());
+    for task in tasks {
         if task.area.reference.is_none() {
-            *slot = Some(AreaSamples {
-                samples: vec![],
-                redraws: Redraws::default(),
-            });
+            out.push(AreaSamples::default());
             continue;
         }
         let Some(run) = runs_iter.next() else { break };
-        let redraws = run.redraws;
         let samples = run
             .done
             .into_iter()
             .flatten()
             .map(|r| Trajectory {
                 ttlc: r.ttlc,
-                reached: r.reached,
+                reached: r.check_step.is_some(),
+                insertion_step: r.inserted,
                 pred: r.pred,
                 reference: r.reference,
                 attempts: r.attempt,
                 step_redraws: r.step_redraws,
             })
             .collect();
-        *slot = Some(AreaSamples { samples, redraws });
+        out.push(AreaSamples {
+            samples,
+            redraws: run.redraws,
+        });
     }
-    Ok(by_task
-        .into_iter()
-        .map(|s| {
-            s.unwrap_or(AreaSamples {
-                samples: vec![],
-                redraws: Redraws::default(),
-            })
-        })
-        .collect())
+    out.resize_with(tasks.len(), AreaSamples::default);
+    Ok(out)
 }
 
 /// Per-step mean and covariance of P's position over the samples still running at that step.
@@ -629,6 +838,7 @@ mod tests {
         let t = |xs: &[(f32, f32)]| Trajectory {
             ttlc: 1.0,
             reached: true,
+            insertion_step: None,
             pred: xs.iter().map(|&(x, y)| [x, y, 0.0]).collect(),
             reference: vec![],
             attempts: 1,

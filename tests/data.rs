@@ -4,6 +4,7 @@
 mod common;
 
 use common::{fixture_track as vehicle, write_fixture};
+use scenecast::data::events::Inputs;
 use scenecast::data::ngsim::Track;
 use scenecast::data::prepare::{PrepareOptions, prepare};
 use std::path::Path;
@@ -65,11 +66,14 @@ fn lane_change_is_found_labelled_and_written() {
     ];
     let csv = write_fixture(dir.path(), "fixture", &tracks);
     let out = dir.path().join("prep");
+    // SIMP rows from the smoothed tracks here, so that every frame is labelled; the causal
+    // default is checked below.
     let opts = PrepareOptions {
         test_fraction: 0.0,
+        inputs: Inputs::Smoothed,
         ..Default::default()
     };
-    let s = prepare(&[csv], None, &out, &opts).unwrap();
+    let s = prepare(std::slice::from_ref(&csv), None, &out, &opts).unwrap();
     assert_eq!(s.sources[0].lane_changes, 1);
     let lc: Vec<_> = s
         .events
@@ -84,8 +88,8 @@ fn lane_change_is_found_labelled_and_written() {
         "crossing at frame {}",
         lc[0].end
     );
-    assert_eq!(lc[0].rows, 40);
-    assert_eq!(s.simp_rows["train"]["2"], 40);
+    assert_eq!(lc[0].rows, 60);
+    assert_eq!(s.simp_rows["train"]["2"], 60);
     assert_eq!(s.simp_rows["train"]["1"], 0);
     // One keep window per vehicle; P's comes after its lane change, 1 s clear of it.
     assert_eq!(s.event_counts["train"]["keep"], 3);
@@ -98,35 +102,70 @@ fn lane_change_is_found_labelled_and_written() {
 
     let simp = out.join("simp/train");
     let n = read_npy_shape(&simp.join("features.npy"))[0];
-    assert_eq!(read_npy_shape(&simp.join("features.npy")), vec![n, 35]);
+    assert_eq!(
+        read_npy_shape(&simp.join("features.npy")),
+        vec![n, scenecast::features::N_SIMP_FEATURES]
+    );
     assert_eq!(read_npy_shape(&simp.join("mask.npy")), vec![n, 5]);
     assert_eq!(read_npy_shape(&simp.join("area.npy")), vec![n]);
     let area = read_i64(&simp.join("area.npy"));
     let y = read_f32(&simp.join("y.npy"));
     let lc_rows: Vec<usize> = (0..n).filter(|&i| area[i] == 1).collect();
-    // y_t counts down 4.0 .. 0.1 s; y_s is P's lead over car2 at the crossing: 5 m + 3 m/s * 6 s.
+    // y_t counts down 6.0 .. 0.1 s; y_s is P's lead over car2 at the crossing: 5 m + 3 m/s * 6 s.
     let yt: Vec<f32> = lc_rows.iter().map(|&i| y[2 * i + 1]).collect();
     assert!(
-        (yt[0] - 4.0).abs() < 0.11 && (yt[39] - 0.1).abs() < 0.11,
+        (yt[0] - 6.0).abs() < 0.11 && (yt[59] - 0.1).abs() < 0.11,
         "{yt:?}"
     );
     let ys = y[2 * lc_rows[0]];
     assert!((ys - 23.0).abs() < 1.0, "y_s {ys}");
-    // CVAE: 40 pass transitions (and as many without time), each with the pass layout.
-    assert_eq!(s.cvae_rows["train"]["pass"], 40);
-    assert_eq!(s.cvae_rows["train"]["pass_notime"], 40);
+    // CVAE: 60 pass transitions (and as many without time) on the lateral state, and on the
+    // paper's state for the ablation.
+    assert_eq!(s.cvae_rows["train"]["pass"], 60);
+    assert_eq!(s.cvae_rows["train"]["pass_notime"], 60);
     assert_eq!(
         read_npy_shape(&out.join("cvae/pass/train/cond.npy")),
-        vec![40, 11]
+        vec![60, 16]
     );
     assert_eq!(
         read_npy_shape(&out.join("cvae/pass_notime/train/cond.npy")),
-        vec![40, 10]
+        vec![60, 15]
     );
+    assert_eq!(
+        read_npy_shape(&out.join("cvae_paper/pass/train/cond.npy")),
+        vec![60, 11]
+    );
+    // The lateral layout's actions change P's lateral speed, mirrored into the move: up to
+    // the crossing P speeds up towards the mark (to pi / 8 * 3.6 = 1.41 m/s at the crossing).
     let act = read_f32(&out.join("cvae/pass/train/action.npy"));
-    // P moves left (dx < 0) while changing lanes; car2's speed is constant.
-    assert!(act.chunks(4).map(|a| a[0]).sum::<f32>() < -1.0);
-    assert!(act.chunks(4).all(|a| a[3].abs() < 0.05));
+    let dvx: f32 = act.chunks(4).map(|a| a[0]).sum();
+    assert!((dvx - 1.41).abs() < 0.2, "sum of dvx {dvx}");
+    // The paper's actions are displacements: P moves left by half a lane (1.8 m) up to the
+    // crossing. car2's speed is constant in both.
+    let paper = read_f32(&out.join("cvae_paper/pass/train/action.npy"));
+    let dx: f32 = paper.chunks(4).map(|a| a[0]).sum();
+    assert!((dx + 1.8).abs() < 0.2, "sum of dx {dx}");
+    assert!(
+        act.chunks(4)
+            .chain(paper.chunks(4))
+            .all(|a| a[3].abs() < 0.05)
+    );
+
+    // With the default causal inputs, SIMP rows lose only frames where the tracker's lane is
+    // not the smoothed one (around the crossing); the CVAE rows are the same.
+    let causal = prepare(
+        &[csv],
+        None,
+        &dir.path().join("causal"),
+        &PrepareOptions {
+            test_fraction: 0.0,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let rows = causal.simp_rows["train"]["2"];
+    assert!((55..=60).contains(&rows), "{rows} causal rows");
+    assert_eq!(causal.cvae_rows, s.cvae_rows);
 }
 
 #[test]

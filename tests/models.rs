@@ -2,6 +2,7 @@
 //! reproduce the golden input/output pairs PyTorch computed, to 1e-4, through tract.
 
 use scenecast::areas::MotionModel;
+use scenecast::features::StateLayout;
 use scenecast::models::ModelSet;
 use serde_json::Value;
 use std::path::{Path, PathBuf};
@@ -43,13 +44,17 @@ pub fn check_golden(dir: &Path) -> usize {
                 x.iter().map(|r| r.as_slice().try_into().unwrap()).collect();
             set.simp.run_raw(&feats).unwrap()
         } else {
+            let (model, layout) = match name.strip_suffix("_paper") {
+                Some(m) => (m, StateLayout::Paper),
+                None => (name.as_str(), StateLayout::Lateral),
+            };
             let m = MotionModel::ALL
                 .into_iter()
-                .find(|m| m.name() == name)
+                .find(|m| m.name() == model)
                 .unwrap();
             // Each input row is the condition followed by z.
             let input: Vec<f32> = rows(&g["inputs"]["cond_z"]).concat();
-            let mut s = set.decoder(m).unwrap().session().unwrap();
+            let mut s = set.decoder_in(m, layout).unwrap().session().unwrap();
             let mut actions = Vec::new();
             s.decode_into(want.len(), &input, &mut actions).unwrap();
             actions
@@ -73,6 +78,43 @@ fn bundled_models_load_and_match_their_golden_pairs() {
     let set = ModelSet::load(&dir).unwrap();
     let n = check_golden(&dir);
     if set.manifest.trained {
-        assert_eq!(n, 5, "SIMP and four decoders");
+        assert_eq!(n, 8, "SIMP, four decoders and three on the paper's state");
     }
+}
+
+#[test]
+fn no_input_is_normalised_by_a_spread_the_training_data_lacks() {
+    // A feature constant in the simulation (one lane width) once became a 40-sigma input on real
+    // roads; the trainer floors every standard deviation and records it, for every network.
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models");
+    let set = ModelSet::load(&dir).unwrap();
+    if !set.manifest.trained {
+        return;
+    }
+    let models = set.manifest.extra["training"]["models"]
+        .as_object()
+        .unwrap();
+    let mut checked = 0;
+    for (name, m) in models {
+        let n = &m["normalisation"];
+        let f = |k: &str| n["floor"][k].as_f64().unwrap();
+        let (abs, rel) = (f("abs"), f("rel"));
+        assert!(
+            abs >= 0.01 && rel >= 0.05,
+            "{name}: floor {abs} + {rel} |mean|"
+        );
+        let means = n["mean"].as_array().unwrap();
+        let stds = n["std"].as_array().unwrap();
+        assert_eq!(means.len(), n["names"].as_array().unwrap().len(), "{name}");
+        for (i, (m, s)) in means.iter().zip(stds).enumerate() {
+            let (m, s) = (m.as_f64().unwrap(), s.as_f64().unwrap());
+            assert!(
+                s >= (abs + rel * m.abs()) * (1.0 - 1e-6),
+                "{name}: input {} has std {s} under the floor (mean {m})",
+                n["names"][i]
+            );
+        }
+        checked += 1;
+    }
+    assert_eq!(checked, 8, "SIMP and seven decoders");
 }

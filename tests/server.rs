@@ -33,16 +33,20 @@ async fn predict_returns_every_area_with_consistent_samples() {
         let samples = a["samples"].as_array().unwrap();
         assert_eq!(samples.len(), n);
         for smp in samples {
+            // Every sample covers the whole horizon; a lane change that inserted says where,
+            // never before its T.
             let len = smp["pred"]["x"].as_array().unwrap().len();
-            assert!((1..=40).contains(&len));
+            assert_eq!(len, 40);
             assert_eq!(smp["pred"]["y"].as_array().unwrap().len(), len);
             assert_eq!(smp["ref"]["speed"].as_array().unwrap().len(), len);
             let ttlc = smp["ttlc"].as_f64().unwrap();
-            if smp["reached"].as_bool().unwrap() {
-                // A trajectory that reaches the crossing ends at ceil(T / dt) steps.
-                assert_eq!(len, (ttlc / 0.1 - 1e-6).ceil() as usize, "ttlc {ttlc}");
-            } else {
-                assert_eq!(len, 40);
+            assert_eq!(smp["reached"].as_bool().unwrap(), ttlc <= 4.0 + 1e-6);
+            if let Some(k) = smp["insertion_step"].as_u64() {
+                assert_ne!(a["model"], "keep");
+                assert!(
+                    k as f64 >= (ttlc / 0.1 - 1e-6).ceil() && k <= 40,
+                    "{k} {ttlc}"
+                );
             }
             // Speeds stay non-negative: the feasibility check holds on every step.
             assert!(
@@ -449,7 +453,7 @@ async fn overload_gets_a_fast_503_and_deadline_is_enforced() {
     )
     .await;
     let targets: Vec<u64> = (100..132).collect();
-    let slow = json!({"scene": big_scene(32), "targets": targets, "samples": 1024, "seed": 5, "output": {"samples_per_area": 0}});
+    let slow = json!({"scene": big_scene(32), "targets": targets, "samples": 256, "seed": 5, "output": {"samples_per_area": 0}});
     let c = s.client.clone();
     let url = format!("{}/predict", s.base);
     let slow_body = serde_json::to_vec(&slow).unwrap();
@@ -585,14 +589,13 @@ async fn redraws_are_bounded_and_counted() {
     assert_eq!(rd["step_clamped"].as_u64().unwrap(), n * 40);
     assert_eq!(rd["step"].as_u64().unwrap(), n * 40 * 3);
     assert_eq!(rd["decoder_calls"].as_u64().unwrap(), 40 * (1 + 3));
-    // Clamped lateral moves are zero: P keeps its lane exactly.
+    // Clamped, P's lateral speed drops from -0.2 m/s to zero in the first step (x moves by
+    // the mean speed times dt: 5.4 - 0.1 * 0.1 = 5.39) and then P holds its lateral position.
     for smp in keep["samples"].as_array().unwrap() {
+        let x = smp["pred"]["x"].as_array().unwrap();
         assert!(
-            smp["pred"]["x"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .all(|x| (x.as_f64().unwrap() - 5.4).abs() < 1e-5)
+            x.iter().all(|x| (x.as_f64().unwrap() - 5.39).abs() < 1e-5),
+            "{x:?}"
         );
     }
 
@@ -614,6 +617,8 @@ async fn redraws_are_bounded_and_counted() {
     let body = json!({"scene": scene(), "targets": [1], "samples": 40, "seed": 11, "sampler": {"final_density_epsilon": 0.0}});
     let (_, r) = s.post(&body).await;
     assert_eq!(r["redraws"]["final_state"], 0);
-    assert_eq!(r["redraws"]["exhausted"], 0);
+    // (The untrained lane-change models may still run into their reference: overlaps can
+    // exhaust those areas, but not keep, whose reference is 30 m ahead.)
+    assert_eq!(keep_area(&r)["redraws"]["exhausted"], 0);
     s.stop().await.unwrap();
 }

@@ -40,7 +40,7 @@ fn prepare_train_export_and_serve() {
         String::from_utf8_lossy(&status.stdout),
         String::from_utf8_lossy(&status.stderr)
     );
-    assert_eq!(models_check::check_golden(&out), 5);
+    assert_eq!(models_check::check_golden(&out), 8);
     let set = std::sync::Arc::new(scenecast::models::ModelSet::load(&out).unwrap());
     assert!(set.manifest.trained);
     let p = scenecast::predictor::Predictor::new(set, 2).unwrap();

@@ -4,7 +4,10 @@
 //! State [x, y, theta, v, a, omega]: lateral and longitudinal position, heading relative to the
 //! road, speed, acceleration and heading rate; a constant-acceleration, constant-turn-rate model
 //! (nonlinear in theta, hence the EKF). Only positions are measured. Out come, per frame:
-//! positions, longitudinal speed v cos(theta), lateral velocity v sin(theta), acceleration.
+//! positions, longitudinal speed v cos(theta), lateral velocity v sin(theta), acceleration —
+//! both the forward filter's estimate (causal: what a planner's tracker knows at that frame)
+//! and the smoothed one (which has seen the whole track: the truths, and the training rows of
+//! the motion models).
 
 use nalgebra::{SMatrix, SVector};
 
@@ -33,6 +36,39 @@ impl Default for EkfParams {
             sigma_y: 0.3,
             sigma_jerk: 2.0,
             sigma_omega_dot: 0.05,
+        }
+    }
+}
+
+impl EkfParams {
+    /// The forward filter that stands for a planner's tracker: the smoother's noise, but a
+    /// heading that may change faster (heading-acceleration density 0.3 rad/s^2 against 0.05),
+    /// so that the start of a lane change shows in the lateral velocity within a few frames
+    /// instead of lagging behind it. The smoother keeps the stiffer model: it sees the whole
+    /// track and gives the truths.
+    pub fn tracker() -> EkfParams {
+        EkfParams {
+            sigma_omega_dot: 0.3,
+            ..EkfParams::default()
+        }
+    }
+}
+
+/// The two estimators of a track: the smoother (truths, motion-model training rows) and the
+/// causal tracker (prediction inputs).
+#[derive(Debug, Clone, Copy)]
+pub struct Estimators {
+    /// Settings of the filter behind the RTS smoother.
+    pub smoother: EkfParams,
+    /// Settings of the causal forward filter.
+    pub tracker: EkfParams,
+}
+
+impl Default for Estimators {
+    fn default() -> Self {
+        Estimators {
+            smoother: EkfParams::default(),
+            tracker: EkfParams::tracker(),
         }
     }
 }
@@ -99,9 +135,65 @@ fn process_noise(p: &EkfParams, dt: f64) -> P {
 /// Smooths one track. `t` are times (s, increasing; gaps allowed), `xs`/`ys` measured positions.
 /// `v0` is the first speed estimate (e.g. NGSIM's own `v_Vel`).
 pub fn smooth(t: &[f64], xs: &[f64], ys: &[f64], v0: f64, params: &EkfParams) -> Vec<Smoothed> {
+    let f = forward(t, xs, ys, v0, params);
+    rts(&f).iter().map(output).collect()
+}
+
+/// Both estimates of one track, frame by frame.
+#[derive(Debug, Clone, Default)]
+pub struct Estimates {
+    /// Forward filter: each frame from the measurements up to it.
+    pub filtered: Vec<Smoothed>,
+    /// RTS smoother: each frame from the whole track.
+    pub smoothed: Vec<Smoothed>,
+}
+
+fn output(s: &S) -> Smoothed {
+    Smoothed {
+        x: s[0],
+        y: s[1],
+        speed: (s[3] * s[2].cos()).max(0.0),
+        lateral_velocity: s[3] * s[2].sin(),
+        acceleration: s[4],
+    }
+}
+
+/// The causal tracker's and the smoother's estimates of one track (arguments as [`smooth`]).
+pub fn filter_and_smooth(
+    t: &[f64],
+    xs: &[f64],
+    ys: &[f64],
+    v0: f64,
+    est: &Estimators,
+) -> Estimates {
+    let smoother = forward(t, xs, ys, v0, &est.smoother);
+    let tracker = forward(t, xs, ys, v0, &est.tracker);
+    Estimates {
+        filtered: tracker.filt_s.iter().map(output).collect(),
+        smoothed: rts(&smoother).iter().map(output).collect(),
+    }
+}
+
+/// What the forward pass keeps for the backward one.
+struct Forward {
+    filt_s: Vec<S>,
+    filt_p: Vec<P>,
+    pred_s: Vec<S>,
+    pred_p: Vec<P>,
+    jac: Vec<P>,
+}
+
+/// The EKF forward pass over one track.
+fn forward(t: &[f64], xs: &[f64], ys: &[f64], v0: f64, params: &EkfParams) -> Forward {
     let n = t.len();
     if n == 0 {
-        return vec![];
+        return Forward {
+            filt_s: vec![],
+            filt_p: vec![],
+            pred_s: vec![],
+            pred_p: vec![],
+            jac: vec![],
+        };
     }
     let mut h = H::zeros();
     h[(0, 0)] = 1.0;
@@ -143,7 +235,28 @@ pub fn smooth(t: &[f64], xs: &[f64], ys: &[f64], v0: f64, params: &EkfParams) ->
         filt_s.push(s);
         filt_p.push(p);
     }
-    // RTS backward pass.
+    Forward {
+        filt_s,
+        filt_p,
+        pred_s,
+        pred_p,
+        jac,
+    }
+}
+
+/// The Rauch-Tung-Striebel backward pass.
+fn rts(f: &Forward) -> Vec<S> {
+    let Forward {
+        filt_s,
+        filt_p,
+        pred_s,
+        pred_p,
+        jac,
+    } = f;
+    let n = filt_s.len();
+    if n == 0 {
+        return vec![];
+    }
     let mut out_s = filt_s.clone();
     let mut next_s = filt_s[n - 1];
     let mut next_p = filt_p[n - 1];
@@ -162,15 +275,6 @@ pub fn smooth(t: &[f64], xs: &[f64], ys: &[f64], v0: f64, params: &EkfParams) ->
         next_p = pk;
     }
     out_s
-        .iter()
-        .map(|s| Smoothed {
-            x: s[0],
-            y: s[1],
-            speed: (s[3] * s[2].cos()).max(0.0),
-            lateral_velocity: s[3] * s[2].sin(),
-            acceleration: s[4],
-        })
-        .collect()
 }
 
 #[cfg(test)]
@@ -262,6 +366,28 @@ mod tests {
         // The lane change's peak lateral speed (1.41 m/s) survives smoothing.
         let peak = est.iter().map(|e| e.lateral_velocity).fold(0.0, f64::max);
         assert!((peak - 1.414).abs() < 0.3, "peak {peak}");
+    }
+
+    #[test]
+    fn the_filter_does_not_see_the_future() {
+        // Changing the measurements after frame 60 leaves the filter's first 61 estimates
+        // unchanged and moves the smoother's.
+        let (t, truth) = truth();
+        let xs: Vec<f64> = truth.iter().map(|s| s.x).collect();
+        let ys: Vec<f64> = truth.iter().map(|s| s.y).collect();
+        let mut xs2 = xs.clone();
+        for x in &mut xs2[61..] {
+            *x += 1.0;
+        }
+        let p = Estimators::default();
+        let a = filter_and_smooth(&t, &xs, &ys, 15.0, &p);
+        let b = filter_and_smooth(&t, &xs2, &ys, 15.0, &p);
+        assert_eq!(a.filtered[..61], b.filtered[..61]);
+        assert_ne!(a.filtered[61], b.filtered[61]);
+        assert_ne!(a.smoothed[55], b.smoothed[55]);
+        // The filter lags a lane change the smoother sees coming: at its start (4 s) the
+        // smoother already knows the lateral speed is rising.
+        assert!(a.smoothed[45].lateral_velocity > a.filtered[45].lateral_velocity);
     }
 
     #[test]

@@ -2,21 +2,30 @@
 //!
 //! A lane change is the frame where the smoothed centre crosses a lane mark into an adjacent
 //! lane, the old lane held for at least [`HOLD_FRAMES`] before and the new one after. Up to
-//! [`WINDOW`] frames before the crossing each give one SIMP row (features of that frame, the
+//! [`LANE_CHANGE_WINDOW`] frames before the crossing each give one SIMP row (features of that frame, the
 //! area the vehicle ends in, y_s and y_t) and one CVAE transition of that area's motion model.
 //! A lane-keep event is one window of [`WINDOW`] frames per vehicle with no lane change; its
 //! "crossing" is the window's end. Areas, reference vehicles and features come from `areas` and
 //! `features`: the code the server runs.
+//!
+//! Every track carries two estimates per frame ([`ekf::Estimates`]): the forward filter's
+//! (causal, what a planner's tracker knows) and the smoother's. Events, labels and truths come
+//! from the smoothed track; a prediction's inputs come from the one [`Inputs`] names.
 
 use crate::areas::{self, Agent, Area, InsertionArea, MotionModel, N_AREAS, Neighbours};
-use crate::data::ekf::{self, EkfParams, Smoothed};
+use crate::data::ekf::{self, Estimators, Smoothed};
 use crate::data::ngsim::Track;
-use crate::features::{self, JointState, N_SIMP_FEATURES, Observed};
+use crate::features::{self, JointState, N_SIMP_FEATURES, Observed, StateLayout, VehicleState};
 use crate::scene::{Road, Scene, Vehicle};
+use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
-/// Frames before a crossing used as prediction starts (4 s at 10 Hz).
+/// Frames of a lane-keep window (4 s at 10 Hz).
 pub const WINDOW: usize = 40;
+/// Frames before a crossing used as prediction starts (6 s at 10 Hz): longer than the longest
+/// evaluated horizon, so that SIMP learns crossings more than 4 s away instead of pulling every
+/// early-looking frame below 4 s (docs/motion-models.md).
+pub const LANE_CHANGE_WINDOW: usize = 60;
 /// Frames a lane must be held on both sides of a crossing (1 s).
 pub const HOLD_FRAMES: usize = 10;
 /// Frame period (s).
@@ -33,6 +42,10 @@ pub struct SmoothedTrack {
     pub states: Vec<Smoothed>,
     /// Lane per frame, from the smoothed lateral position.
     pub lanes: Vec<u32>,
+    /// Forward-filter (causal) states per frame.
+    pub filtered: Vec<Smoothed>,
+    /// Lane per frame, from the filtered lateral position.
+    pub filtered_lanes: Vec<u32>,
     /// Length (m).
     pub length: f64,
     /// Width (m).
@@ -69,8 +82,8 @@ pub fn lane_clamped(road: &Road, x: f64) -> u32 {
 }
 
 impl Traffic {
-    /// Smooths every track with the EKF and indexes frames.
-    pub fn new(road: Road, tracks: &[Track], params: &EkfParams) -> Traffic {
+    /// Filters and smooths every track with the EKF and indexes frames.
+    pub fn new(road: Road, tracks: &[Track], params: &Estimators) -> Traffic {
         let smoothed: Vec<SmoothedTrack> = tracks
             .iter()
             .filter(|t| !t.rows.is_empty())
@@ -78,13 +91,16 @@ impl Traffic {
                 let times: Vec<f64> = t.rows.iter().map(|r| r.frame as f64 * DT).collect();
                 let xs: Vec<f64> = t.rows.iter().map(|r| r.x).collect();
                 let ys: Vec<f64> = t.rows.iter().map(|r| r.y).collect();
-                let states = ekf::smooth(&times, &xs, &ys, t.rows[0].speed, params);
-                let lanes = states.iter().map(|s| lane_clamped(&road, s.x)).collect();
+                let est = ekf::filter_and_smooth(&times, &xs, &ys, t.rows[0].speed, params);
+                let lanes_of =
+                    |v: &[Smoothed]| v.iter().map(|s| lane_clamped(&road, s.x)).collect();
                 SmoothedTrack {
                     vehicle: t.vehicle,
                     frames: t.rows.iter().map(|r| r.frame).collect(),
-                    states,
-                    lanes,
+                    lanes: lanes_of(&est.smoothed),
+                    filtered_lanes: lanes_of(&est.filtered),
+                    states: est.smoothed,
+                    filtered: est.filtered,
                     length: t.rows[0].length,
                     width: t.rows[0].width,
                     class: t.rows[0].class,
@@ -107,14 +123,27 @@ impl Traffic {
         }
     }
 
-    /// The scene at a frame, as the server would receive it.
+    /// The scene at a frame from the smoothed tracks.
     pub fn scene(&self, frame: i64) -> Option<Scene> {
+        self.scene_from(frame, Inputs::Smoothed)
+    }
+
+    /// The scene at a frame as a planner's tracker knows it: forward-filter estimates.
+    pub fn causal_scene(&self, frame: i64) -> Option<Scene> {
+        self.scene_from(frame, Inputs::Causal)
+    }
+
+    /// The scene at a frame from the estimate `inputs` names.
+    pub fn scene_from(&self, frame: i64, inputs: Inputs) -> Option<Scene> {
         let rows = self.by_frame.get(&frame)?;
         let vehicles = rows
             .iter()
             .map(|&(ti, ri)| {
                 let t = &self.tracks[ti];
-                let s = &t.states[ri];
+                let (s, lane) = match inputs {
+                    Inputs::Smoothed => (&t.states[ri], t.lanes[ri]),
+                    Inputs::Causal => (&t.filtered[ri], t.filtered_lanes[ri]),
+                };
                 Vehicle {
                     id: t.vehicle,
                     x: s.x,
@@ -124,7 +153,7 @@ impl Traffic {
                     acceleration: s.acceleration,
                     length: t.length,
                     width: t.width,
-                    lane: t.lanes[ri],
+                    lane,
                 }
             })
             .collect();
@@ -136,6 +165,17 @@ impl Traffic {
         let t = &self.tracks[*self.by_id.get(&vehicle)?];
         t.row(frame).map(|r| &t.states[r])
     }
+}
+
+/// Which estimate a prediction's inputs come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Inputs {
+    /// The forward filter's: only the past, as a planner's tracker (what the evaluation uses).
+    #[default]
+    Causal,
+    /// The smoother's, which has seen the frames after.
+    Smoothed,
 }
 
 /// Kind of event.
@@ -181,7 +221,7 @@ pub fn lane_changes(t: &SmoothedTrack) -> Vec<Event> {
         let contiguous = t.frames[b0] == t.frames[a1 - 1] + 1;
         if contiguous && old.abs_diff(new) == 1 && a1 - a0 >= HOLD_FRAMES && b1 - b0 >= HOLD_FRAMES
         {
-            let first = a1.saturating_sub(WINDOW).max(a0);
+            let first = a1.saturating_sub(LANE_CHANGE_WINDOW).max(a0);
             out.push(Event {
                 kind: if new < old {
                     EventKind::LaneChangeLeft
@@ -237,9 +277,11 @@ pub struct SimpRow {
 pub struct CvaeRow {
     /// Motion model.
     pub model: MotionModel,
+    /// State layout of the condition and action.
+    pub layout: StateLayout,
     /// Condition (s_t, o_t, T_j), as `features::cvae_condition` writes it.
     pub cond: Vec<f32>,
-    /// Action {dx_pred, dv_pred, dx_ref, dv_ref} to the next frame.
+    /// Action to the next frame, as `features::action_between` writes it.
     pub action: [f32; 4],
 }
 
@@ -248,15 +290,26 @@ pub struct CvaeRow {
 pub struct EventRows {
     /// SIMP rows, one per usable frame.
     pub simp: Vec<SimpRow>,
-    /// CVAE transitions; pass rows also yield a pass-without-time row.
+    /// CVAE transitions in both layouts; pass rows also yield a pass-without-time row.
     pub cvae: Vec<CvaeRow>,
 }
 
-/// Where a (real or virtual) agent is at `frame` (x, y, speed), extrapolating a virtual one at constant speed.
-pub fn agent_at(traffic: &Traffic, a: &Agent, from: i64, frame: i64) -> Option<(f64, f64, f64)> {
+/// Where a (real or virtual) agent really is at `frame` (smoothed), extrapolating a virtual
+/// one at constant speed.
+pub fn agent_at(traffic: &Traffic, a: &Agent, from: i64, frame: i64) -> Option<VehicleState> {
     match a.id {
-        Some(id) => traffic.state(id, frame).map(|s| (s.x, s.y, s.speed)),
-        None => Some((a.x, a.y + a.speed * (frame - from) as f64 * DT, a.speed)),
+        Some(id) => traffic.state(id, frame).map(|s| VehicleState {
+            x: s.x,
+            y: s.y,
+            v: s.speed,
+            vx: s.lateral_velocity,
+        }),
+        None => Some(VehicleState {
+            x: a.x,
+            y: a.y + a.speed * (frame - from) as f64 * DT,
+            v: a.speed,
+            vx: 0.0,
+        }),
     }
 }
 
@@ -282,12 +335,19 @@ pub struct Labelled {
     pub y_t: f64,
 }
 
-/// Labels frame `f` of an event; `None` when the frame cannot be used (P or its reference
-/// missing, or the true area masked).
-pub fn label(traffic: &Traffic, ev: &Event, f: i64) -> Option<Labelled> {
+/// Labels frame `f` of an event with the scene of `inputs`; `None` when the frame cannot be
+/// used (P or its reference missing, the true area masked, or P's estimated lane not the lane
+/// the smoothed track puts it in, so that the event's move would point elsewhere).
+pub fn label(traffic: &Traffic, ev: &Event, f: i64, inputs: Inputs) -> Option<Labelled> {
     let end_state = traffic.state(ev.vehicle, ev.end)?;
-    let scene = traffic.scene(f)?;
+    let scene = traffic.scene_from(f, inputs)?;
     let p = scene.get(ev.vehicle)?.clone();
+    if inputs == Inputs::Causal {
+        let t = &traffic.tracks[*traffic.by_id.get(&ev.vehicle)?];
+        if t.lanes[t.row(f)?] != p.lane {
+            return None;
+        }
+    }
     let n = Neighbours::find(&scene, &p);
     let ia = areas::insertion_areas(&scene, &p, &n);
     let area = match ev.kind {
@@ -303,7 +363,7 @@ pub fn label(traffic: &Traffic, ev: &Event, f: i64) -> Option<Labelled> {
             // is ahead of the reference's at the crossing.
             match ia[ahead.index()].reference {
                 Some(r) if !r.is_virtual() => {
-                    let (_, y_ref, _) = agent_at(traffic, &r, f, ev.end)?;
+                    let y_ref = agent_at(traffic, &r, f, ev.end)?.y;
                     if end_state.y > y_ref { ahead } else { behind }
                 }
                 Some(_) => ahead,
@@ -316,7 +376,7 @@ pub fn label(traffic: &Traffic, ev: &Event, f: i64) -> Option<Labelled> {
         return None;
     }
     let reference = ins.reference?;
-    let (_, y_ref_end, _) = agent_at(traffic, &reference, f, ev.end)?;
+    let y_ref_end = agent_at(traffic, &reference, f, ev.end)?.y;
     Some(Labelled {
         y_s: end_state.y - y_ref_end,
         y_t: (ev.end - f) as f64 * DT,
@@ -329,61 +389,69 @@ pub fn label(traffic: &Traffic, ev: &Event, f: i64) -> Option<Labelled> {
     })
 }
 
-/// Builds the SIMP rows and CVAE transitions of an event.
-pub fn event_rows(traffic: &Traffic, ev: &Event) -> EventRows {
+/// Builds the SIMP rows (features from `inputs`) and the CVAE transitions (always from the
+/// smoothed track: after its first step a roll-out runs on its own clean states) of an event.
+pub fn event_rows(traffic: &Traffic, ev: &Event, inputs: Inputs) -> EventRows {
     let mut out = EventRows::default();
     for f in ev.start..ev.end {
-        let Some(Labelled {
-            scene,
-            pred: p,
-            neighbours: n,
-            areas: ia,
-            area,
-            reference: r,
-            y_s,
-            y_t: t_rem,
-        }) = label(traffic, ev, f)
-        else {
-            continue;
+        let smoothed = label(traffic, ev, f, Inputs::Smoothed);
+        let simp_label = match inputs {
+            Inputs::Smoothed => smoothed.clone(),
+            Inputs::Causal => label(traffic, ev, f, Inputs::Causal),
         };
-        let ins = &ia[area.index()];
-        let mask: [bool; N_AREAS] = std::array::from_fn(|a| ia[a].exists);
-        out.simp.push(SimpRow {
-            features: features::simp_features(&scene.road, &p, &n),
-            mask,
-            area: area.index(),
-            y_s: y_s as f32,
-            y_t: t_rem as f32,
-        });
-        // Transition to the next frame of P and the reference.
-        let (Some(p1), Some((xr1, _, vr1))) = (
-            traffic.state(ev.vehicle, f + 1),
-            agent_at(traffic, &r, f, f + 1),
-        ) else {
-            continue;
+        if let Some(l) = &simp_label {
+            out.simp.push(SimpRow {
+                features: features::simp_features(&l.scene.road, &l.pred, &l.neighbours),
+                mask: std::array::from_fn(|a| l.areas[a].exists),
+                area: l.area.index(),
+                y_s: l.y_s as f32,
+                y_t: l.y_t as f32,
+            });
+        }
+        if let Some(l) = &smoothed {
+            out.cvae.extend(transitions(traffic, f, l));
+        }
+    }
+    out
+}
+
+/// The CVAE rows of frame `f`: P and the reference from `f` to `f + 1`, in both layouts.
+fn transitions(traffic: &Traffic, f: i64, l: &Labelled) -> Vec<CvaeRow> {
+    let ins = &l.areas[l.area.index()];
+    let (Some(p1), Some(r1)) = (
+        agent_at(traffic, &Agent::of(&l.pred), f, f + 1),
+        agent_at(traffic, &l.reference, f, f + 1),
+    ) else {
+        return vec![];
+    };
+    let s0 = JointState::new(&Agent::of(&l.pred), &l.reference);
+    let s1 = JointState {
+        pred: p1,
+        reference: r1,
+    };
+    let geometry = ins.geometry();
+    let observed = ins.observed.map(|o| {
+        o.map(|o| Observed {
+            y: o.y,
+            speed: o.speed,
+        })
+    });
+    let t_rem = l.y_t;
+    let mut out = Vec::new();
+    for layout in [StateLayout::Lateral, StateLayout::Paper] {
+        let models: &[MotionModel] = match (l.area.model(), layout) {
+            (MotionModel::Pass, StateLayout::Lateral) => {
+                &[MotionModel::Pass, MotionModel::PassNoTime]
+            }
+            (m, _) => &[m][..],
         };
-        let s = JointState::new(&Agent::of(&p), &r);
-        let observed = ins.observed.map(|o| {
-            o.map(|o| Observed {
-                y: o.y,
-                speed: o.speed,
-            })
-        });
-        let action = [
-            (p1.x - p.x) as f32,
-            (p1.speed - p.speed) as f32,
-            (xr1 - r.x) as f32,
-            (vr1 - r.speed) as f32,
-        ];
-        let models: &[MotionModel] = match area.model() {
-            MotionModel::Pass => &[MotionModel::Pass, MotionModel::PassNoTime],
-            m => &[m][..],
-        };
+        let action = features::action_between(layout, geometry.side, &s0, &s1);
         for &m in models {
-            let mut cond = vec![0f32; features::condition_len(m)];
-            features::cvae_condition(m, &s, &observed, t_rem, &mut cond);
-            out.cvae.push(CvaeRow {
+            let mut cond = vec![0f32; features::condition_len(m, layout)];
+            features::cvae_condition(m, layout, &s0, &geometry, &observed, t_rem, &mut cond);
+            out.push(CvaeRow {
                 model: m,
+                layout,
                 cond,
                 action,
             });

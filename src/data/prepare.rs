@@ -3,23 +3,26 @@
 //! Layout of the output directory (NumPy `.npy`, little-endian float32 / int64):
 //! ```text
 //! summary.json
-//! simp/{train,test}/features.npy  [n, 35]   simp/{train,test}/mask.npy [n, 5] (0/1)
+//! simp/{train,test}/features.npy  [n, 38]   simp/{train,test}/mask.npy [n, 5] (0/1)
 //! simp/{train,test}/area.npy      [n] int64 simp/{train,test}/y.npy    [n, 2] (y_s, y_t)
 //! simp/{train,test}/event.npy     [n] int64 (event index in summary order)
 //! cvae/<model>/{train,test}/cond.npy [n, C]   cvae/<model>/{train,test}/action.npy [n, 4]
 //! cvae/<model>/{train,test}/event.npy [n] int64
+//! cvae_paper/<model>/...                       the same on the paper's state (ablation)
 //! ```
+//! SIMP features come from the estimate `--inputs` names (forward filter by default, as the
+//! service gets them); CVAE rows always from the smoothed tracks (`events::event_rows`).
 //! The split puts every vehicle — and so every event — on one side: a vehicle goes to test when
 //! a hash of (source file name, vehicle id) falls under the test fraction. The file name, not
 //! its path, so the same files give the same split wherever they are stored. With `ids_global` the source is
 //! left out of the key, for data sets whose windows share vehicle ids (the real US-101 windows).
 
 use crate::areas::{MotionModel, N_AREAS};
-use crate::data::ekf::EkfParams;
-use crate::data::events::{self, EventKind, EventRows, Traffic};
+use crate::data::ekf::Estimators;
+use crate::data::events::{self, EventKind, EventRows, Inputs, Traffic};
 use crate::data::{ngsim, road};
 use crate::error::{Error, Result};
-use crate::features::{self, N_SIMP_FEATURES, SCHEMA_VERSION, SIMP_FEATURES};
+use crate::features::{self, N_SIMP_FEATURES, SCHEMA_VERSION, SIMP_FEATURES, StateLayout};
 use serde::Serialize;
 use sha2::{Digest, Sha256};
 use std::collections::{BTreeMap, BTreeSet};
@@ -35,7 +38,9 @@ pub struct PrepareOptions {
     /// Vehicle ids are the same vehicle across files.
     pub ids_global: bool,
     /// EKF settings.
-    pub ekf: EkfParams,
+    pub ekf: Estimators,
+    /// Which estimate the SIMP features come from.
+    pub inputs: Inputs,
 }
 
 impl Default for PrepareOptions {
@@ -44,7 +49,8 @@ impl Default for PrepareOptions {
             test_fraction: 0.2,
             split_seed: 0,
             ids_global: false,
-            ekf: EkfParams::default(),
+            ekf: Estimators::default(),
+            inputs: Inputs::default(),
         }
     }
 }
@@ -166,8 +172,12 @@ pub struct Summary {
     pub schema_version: u32,
     /// SIMP feature names.
     pub feature_names: Vec<String>,
-    /// Condition names per motion model.
+    /// Condition names per motion model (the served, lateral layout).
     pub condition_names: BTreeMap<String, Vec<String>>,
+    /// Condition names per motion model on the paper's state (`cvae_paper/`).
+    pub paper_condition_names: BTreeMap<String, Vec<String>>,
+    /// Which estimate the SIMP features came from.
+    pub inputs: Inputs,
     /// Sources.
     pub sources: Vec<SourceInfo>,
     /// How the split was made.
@@ -239,7 +249,28 @@ struct Split {
     area: Vec<i64>,
     y: Vec<f32>,
     event: Vec<i64>,
-    cvae: BTreeMap<MotionModel, CvaeArrays>,
+    cvae: BTreeMap<(StateLayout, MotionModel), CvaeArrays>,
+}
+
+/// The (layout, model) pairs written: every model on the lateral state, and the paper's state
+/// for yield, pass and keep.
+fn cvae_sets() -> impl Iterator<Item = (StateLayout, MotionModel)> {
+    MotionModel::ALL
+        .into_iter()
+        .map(|m| (StateLayout::Lateral, m))
+        .chain(
+            [MotionModel::Yield, MotionModel::Pass, MotionModel::Keep]
+                .into_iter()
+                .map(|m| (StateLayout::Paper, m)),
+        )
+}
+
+/// Directory of a layout's CVAE arrays.
+fn cvae_dir(layout: StateLayout) -> &'static str {
+    match layout {
+        StateLayout::Lateral => "cvae",
+        StateLayout::Paper => "cvae_paper",
+    }
 }
 
 /// Runs `prepare` over `inputs` (trajectory files; road files beside them unless `road` is
@@ -281,7 +312,7 @@ pub fn prepare(
             } else {
                 "train"
             };
-            let EventRows { simp, cvae } = events::event_rows(&traffic, ev);
+            let EventRows { simp, cvae } = events::event_rows(&traffic, ev, opts.inputs);
             let key = if opts.ids_global {
                 String::new()
             } else {
@@ -298,7 +329,7 @@ pub fn prepare(
                 sp.event.push(id);
             }
             for c in &cvae {
-                let e = sp.cvae.entry(c.model).or_default();
+                let e = sp.cvae.entry((c.layout, c.model)).or_default();
                 e.cond.extend_from_slice(&c.cond);
                 e.action.extend_from_slice(&c.action);
                 e.event.push(id);
@@ -357,22 +388,24 @@ pub fn prepare(
         }
         simp_rows.insert(name.to_string(), per_area);
         let mut per_model = BTreeMap::new();
-        for m in MotionModel::ALL {
+        for (layout, m) in cvae_sets() {
             let CvaeArrays {
                 cond,
                 action,
                 event,
-            } = sp.cvae.get(&m).cloned().unwrap_or_default();
-            let c = features::condition_len(m);
+            } = sp.cvae.get(&(layout, m)).cloned().unwrap_or_default();
+            let c = features::condition_len(m, layout);
             let rows = action.len() / 4;
-            let d = out.join("cvae").join(m.name()).join(name);
+            let d = out.join(cvae_dir(layout)).join(m.name()).join(name);
             write_npy(&d.join("cond.npy"), &[rows, c], &cond)?;
             write_npy(&d.join("action.npy"), &[rows, 4], &action)?;
             write_npy(&d.join("event.npy"), &[rows], &event)?;
             for v in cond.iter().chain(&action) {
                 hasher.update(v.to_le_bytes());
             }
-            per_model.insert(m.name().to_string(), rows);
+            if layout == StateLayout::Lateral {
+                per_model.insert(m.name().to_string(), rows);
+            }
         }
         cvae_rows.insert(name.to_string(), per_model);
     }
@@ -387,10 +420,15 @@ pub fn prepare(
     let summary = Summary {
         schema_version: SCHEMA_VERSION,
         feature_names: SIMP_FEATURES.clone(),
-        condition_names: MotionModel::ALL
-            .iter()
-            .map(|m| (m.name().to_string(), features::condition_names(*m)))
+        condition_names: cvae_sets()
+            .filter(|(l, _)| *l == StateLayout::Lateral)
+            .map(|(l, m)| (m.name().to_string(), features::condition_names(m, l)))
             .collect(),
+        paper_condition_names: cvae_sets()
+            .filter(|(l, _)| *l == StateLayout::Paper)
+            .map(|(l, m)| (m.name().to_string(), features::condition_names(m, l)))
+            .collect(),
+        inputs: opts.inputs,
         sources,
         split: serde_json::json!({
             "rule": if opts.ids_global { "sha256(seed, vehicle id) < test_fraction" } else { "sha256(seed, source file name, vehicle id) < test_fraction" },

@@ -1,6 +1,6 @@
 //! Baselines the learned models are compared with, on the same cases and steps.
 //!
-//! Each predicts a vehicle's lateral position and speed at steps 1..=n from its state at the
+//! Each predicts a vehicle's position and speed at steps 1..=n from its state at the
 //! prediction start. None of them samples, so their RMSE is over steps only.
 
 use serde::Serialize;
@@ -55,6 +55,8 @@ impl Baseline {
 pub struct Start {
     /// Lateral position (m).
     pub x: f64,
+    /// Longitudinal position (m).
+    pub y: f64,
     /// Lateral speed (m/s).
     pub lateral_velocity: f64,
     /// Longitudinal speed (m/s).
@@ -72,26 +74,36 @@ pub struct Crossing {
     pub time: f64,
 }
 
-/// (lateral position, speed) at steps 1..=n of length `dt`.
+/// (lateral position, longitudinal position, speed) at steps 1..=n of length `dt`.
 pub fn predict(
     b: Baseline,
     s: &Start,
     crossing: Option<Crossing>,
     n: usize,
     dt: f64,
-) -> Vec<[f64; 2]> {
+) -> Vec<[f64; 3]> {
     (1..=n)
         .map(|k| {
             let t = k as f64 * dt;
+            let cv_y = s.y + s.speed * t;
             match b {
-                Baseline::ConstantVelocity => [s.x + s.lateral_velocity * t, s.speed],
-                Baseline::ConstantAcceleration => [
-                    s.x + s.lateral_velocity * t,
-                    (s.speed + s.acceleration * t).max(0.0),
-                ],
+                Baseline::ConstantVelocity => [s.x + s.lateral_velocity * t, cv_y, s.speed],
+                Baseline::ConstantAcceleration => {
+                    // Braking stops at zero speed and stays there.
+                    let moving = if s.acceleration < 0.0 {
+                        t.min(s.speed / -s.acceleration)
+                    } else {
+                        t
+                    };
+                    [
+                        s.x + s.lateral_velocity * t,
+                        s.y + s.speed * moving + 0.5 * s.acceleration * moving * moving,
+                        (s.speed + s.acceleration * t).max(0.0),
+                    ]
+                }
                 Baseline::LaneChange => match crossing {
-                    None => [s.x, s.speed],
-                    Some(c) => [lateral_cubic(s, &c, t), s.speed],
+                    None => [s.x, cv_y, s.speed],
+                    Some(c) => [lateral_cubic(s, &c, t), cv_y, s.speed],
                 },
             }
         })
@@ -122,6 +134,7 @@ mod tests {
 
     const S: Start = Start {
         x: 2.0,
+        y: 0.0,
         lateral_velocity: 0.5,
         speed: 10.0,
         acceleration: -4.0,
@@ -130,10 +143,16 @@ mod tests {
     #[test]
     fn constant_velocity_and_acceleration_by_hand() {
         let cv = predict(Baseline::ConstantVelocity, &S, None, 3, 1.0);
-        assert_eq!(cv, vec![[2.5, 10.0], [3.0, 10.0], [3.5, 10.0]]);
+        assert_eq!(
+            cv,
+            vec![[2.5, 10.0, 10.0], [3.0, 20.0, 10.0], [3.5, 30.0, 10.0]]
+        );
         let ca = predict(Baseline::ConstantAcceleration, &S, None, 3, 1.0);
-        // Speed 10 - 4t, floored at 0 after 2.5 s.
-        assert_eq!(ca, vec![[2.5, 6.0], [3.0, 2.0], [3.5, 0.0]]);
+        // Speed 10 - 4t, floored at 0 after 2.5 s, where it has gone 12.5 m.
+        assert_eq!(
+            ca,
+            vec![[2.5, 8.0, 6.0], [3.0, 12.0, 2.0], [3.5, 12.5, 0.0]]
+        );
     }
 
     #[test]
@@ -149,9 +168,9 @@ mod tests {
         // Ends with the baseline's lateral speed: the last step's slope.
         let slope = (p[19][0] - p[18][0]) / 0.1;
         assert!((slope - LANE_CHANGE_LATERAL_SPEED).abs() < 0.05);
-        assert!(p.iter().all(|q| q[1] == 10.0));
+        assert!(p.iter().all(|q| q[2] == 10.0));
         // A lane keep holds the lateral position.
         let k = predict(Baseline::LaneChange, &S, None, 2, 0.1);
-        assert_eq!(k, vec![[2.0, 10.0], [2.0, 10.0]]);
+        assert_eq!(k, vec![[2.0, 1.0, 10.0], [2.0, 2.0, 10.0]]);
     }
 }

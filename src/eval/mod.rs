@@ -2,12 +2,16 @@
 //!
 //! Protocol (paper Section IV-A): for every held-out lane change and every horizon h in
 //! [`HORIZONS`] the prediction starts h before the crossing; for a lane keep, 4 s before the
-//! window's end. The service's own sampler (`sampler::sample_group`) draws N samples from the
-//! ground-truth motion model only — the area P really ends in, with that area's reference
-//! vehicle — over the whole horizon ([`RolloutLength::Horizon`]), T drawn from SIMP's TTLC
-//! distribution of that area (the pass-without-time row uses the ablation decoder, which
-//! ignores T). Each sample is compared step by step with the smoothed real trajectory; the RMSE
-//! pools squared errors over cases, samples and steps. Baselines run on the same cases.
+//! window's end. Every predictor gets the scene as a planner's tracker knows it (forward-filter
+//! estimates, [`Inputs::Causal`]); truths are the smoothed tracks. The service's own sampler
+//! (`sampler::sample_group`, the served roll-out over the whole horizon) draws N samples from
+//! the ground-truth motion model only — the area P really ends in, with that area's reference
+//! vehicle — T drawn from SIMP's TTLC distribution of that area (the pass-without-time row
+//! uses the ablation decoder, which ignores T; the "paper state" rows the decoders trained on
+//! the paper's state). Each sample is compared step by step with the smoothed real trajectory;
+//! the RMSE pools squared errors over cases, samples and steps. Baselines run on the same
+//! cases, and a verdict table sets every cell against the better of constant velocity and
+//! constant acceleration.
 //!
 //! Beyond the paper: minADE/minFDE over the first K samples and a miss rate, the NLL of the
 //! truth under a per-step Gaussian fitted to the samples, the share of samples that needed a
@@ -21,14 +25,14 @@ pub mod report;
 
 use crate::api::{Field, OutputOptions, ValidRequest};
 use crate::areas::{Agent, Area, MotionModel, N_AREAS};
-use crate::data::ekf::EkfParams;
-use crate::data::events::{self, Event, EventKind, Labelled, Traffic};
+use crate::data::ekf::Estimators;
+use crate::data::events::{self, Event, EventKind, Inputs, Labelled, Traffic};
 use crate::data::{ngsim, road};
 use crate::error::{Error, Result};
-use crate::features::{self, N_SIMP_FEATURES};
+use crate::features::{self, N_SIMP_FEATURES, StateLayout};
 use crate::models::ModelSet;
 use crate::predictor::Predictor;
-use crate::sampler::{self, AreaSamples, AreaTask, DT, RolloutLength, SamplerOptions};
+use crate::sampler::{self, AreaSamples, AreaTask, DT, SamplerOptions};
 use crate::simp::SimpOutput;
 use baselines::{Baseline, Crossing, Start};
 use metrics::{BinnedError, Calibration, SquaredError};
@@ -55,11 +59,25 @@ pub enum Row {
     Pass,
     /// Pass, with the decoder that does not see the TTLC.
     PassNoTime,
+    /// Keep, with the decoders trained on the paper's state (ablation).
+    KeepPaper,
+    /// Yield on the paper's state.
+    YieldPaper,
+    /// Pass on the paper's state.
+    PassPaper,
 }
 
 impl Row {
     /// Table order.
-    pub const ALL: [Row; 4] = [Row::Keep, Row::Yield, Row::Pass, Row::PassNoTime];
+    pub const ALL: [Row; 7] = [
+        Row::Keep,
+        Row::Yield,
+        Row::Pass,
+        Row::PassNoTime,
+        Row::KeepPaper,
+        Row::YieldPaper,
+        Row::PassPaper,
+    ];
 
     /// Name in tables.
     pub fn label(self) -> &'static str {
@@ -68,16 +86,37 @@ impl Row {
             Row::Yield => "Yield",
             Row::Pass => "Pass",
             Row::PassNoTime => "Pass (w/o time)",
+            Row::KeepPaper => "Keep (paper state)",
+            Row::YieldPaper => "Yield (paper state)",
+            Row::PassPaper => "Pass (paper state)",
         }
     }
 
     /// The decoder it samples from.
     pub fn model(self) -> MotionModel {
         match self {
-            Row::Keep => MotionModel::Keep,
-            Row::Yield => MotionModel::Yield,
-            Row::Pass => MotionModel::Pass,
+            Row::Keep | Row::KeepPaper => MotionModel::Keep,
+            Row::Yield | Row::YieldPaper => MotionModel::Yield,
+            Row::Pass | Row::PassPaper => MotionModel::Pass,
             Row::PassNoTime => MotionModel::PassNoTime,
+        }
+    }
+
+    /// The state layout of its decoders.
+    pub fn layout(self) -> StateLayout {
+        match self {
+            Row::KeepPaper | Row::YieldPaper | Row::PassPaper => StateLayout::Paper,
+            _ => StateLayout::Lateral,
+        }
+    }
+
+    /// The rows sampled for a case whose true motion model is `self` (a served row).
+    fn sampled_for(self) -> &'static [Row] {
+        match self {
+            Row::Keep => &[Row::Keep, Row::KeepPaper],
+            Row::Yield => &[Row::Yield, Row::YieldPaper],
+            Row::Pass => &[Row::Pass, Row::PassNoTime, Row::PassPaper],
+            _ => &[],
         }
     }
 
@@ -85,14 +124,14 @@ impl Row {
     /// [`HORIZONS`]; keep has only the 4 s column.
     pub fn paper(self, horizon: usize) -> Option<[f64; 4]> {
         let t: [[f64; 6]; 4] = match self {
-            Row::Keep => [[0.30; 6], [0.28; 6], [1.11; 6], [1.07; 6]],
-            Row::Yield => [
+            Row::Keep | Row::KeepPaper => [[0.30; 6], [0.28; 6], [1.11; 6], [1.07; 6]],
+            Row::Yield | Row::YieldPaper => [
                 [0.51, 0.48, 0.39, 0.21, 0.14, 0.08],
                 [0.42, 0.36, 0.25, 0.18, 0.11, 0.07],
                 [1.24, 1.19, 0.91, 0.79, 0.70, 0.31],
                 [1.25, 1.05, 0.72, 0.67, 0.33, 0.22],
             ],
-            Row::Pass => [
+            Row::Pass | Row::PassPaper => [
                 [0.43, 0.41, 0.37, 0.21, 0.19, 0.07],
                 [0.41, 0.33, 0.22, 0.14, 0.04, 0.02],
                 [1.23, 1.08, 0.89, 0.74, 0.50, 0.25],
@@ -105,7 +144,7 @@ impl Row {
                 [2.17, 2.06, 1.32, 1.08, 0.64, 0.43],
             ],
         };
-        if self == Row::Keep && horizon > 0 {
+        if self.model() == MotionModel::Keep && horizon > 0 {
             return None;
         }
         Some(std::array::from_fn(|q| t[q][horizon]))
@@ -316,6 +355,14 @@ pub struct ServedCell {
     pub min_fde_sum: f64,
     /// Cases with minFDE_K above the miss threshold.
     pub misses: u64,
+    /// Sum over cases of constant velocity's ADE of P's position on the same cases (m).
+    pub cv_ade_sum: f64,
+    /// Sum over cases of constant velocity's FDE (m).
+    pub cv_fde_sum: f64,
+    /// Sum over cases of constant acceleration's ADE (m).
+    pub ca_ade_sum: f64,
+    /// Sum over cases of constant acceleration's FDE (m).
+    pub ca_fde_sum: f64,
 }
 
 impl ServedCell {
@@ -327,6 +374,10 @@ impl ServedCell {
         self.min_ade_sum += o.min_ade_sum;
         self.min_fde_sum += o.min_fde_sum;
         self.misses += o.misses;
+        self.cv_ade_sum += o.cv_ade_sum;
+        self.cv_fde_sum += o.cv_fde_sum;
+        self.ca_ade_sum += o.ca_ade_sum;
+        self.ca_fde_sum += o.ca_fde_sum;
     }
 }
 
@@ -441,6 +492,9 @@ pub struct Report {
     pub baselines: BTreeMap<String, BTreeMap<String, Vec<Option<BaselineCell>>>>,
     /// The served prediction with K samples, per (event row: keep, yield, pass) and horizon.
     pub served: BTreeMap<String, Vec<Option<ServedCell>>>,
+    /// Per model row: every (vehicle, quantity, horizon) cell against the better of constant
+    /// velocity and constant acceleration on the same cases.
+    pub verdicts: BTreeMap<String, Verdict>,
     /// Upper module.
     pub simp: SimpMetrics,
     /// Wall time of the run (s).
@@ -450,6 +504,83 @@ pub struct Report {
     pub scenes: Vec<(String, Vec<ScenePlot>)>,
 }
 
+/// One cell of the verdict: a model's RMSE against the better kinematic baseline.
+#[derive(Debug, Clone, Serialize)]
+pub struct VerdictCell {
+    /// `pred` or `ref`.
+    pub vehicle: &'static str,
+    /// `lateral` (m) or `speed` (m/s).
+    pub quantity: &'static str,
+    /// Horizon (s).
+    pub horizon: f64,
+    /// Our RMSE.
+    pub ours: f64,
+    /// The better baseline's RMSE on the same cases.
+    pub baseline: f64,
+    /// Which baseline that is.
+    pub baseline_name: &'static str,
+    /// Ours at or below it.
+    pub ours_better: bool,
+}
+
+/// A model row's verdict cells and the count of those it wins.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct Verdict {
+    /// Cells that have both numbers.
+    pub cells: Vec<VerdictCell>,
+    /// Cells where ours is at or below the better baseline.
+    pub better: usize,
+}
+
+/// Every cell of one model row against min(constant velocity, constant acceleration).
+fn verdict(
+    row: Row,
+    models: &BTreeMap<String, Vec<Option<ModelCell>>>,
+    baselines: &BTreeMap<String, BTreeMap<String, Vec<Option<BaselineCell>>>>,
+) -> Verdict {
+    let events = match row.model() {
+        MotionModel::Keep => "keep",
+        MotionModel::Yield => "yield",
+        MotionModel::Pass | MotionModel::PassNoTime => "pass",
+    };
+    let mut v = Verdict::default();
+    let Some(ours) = models.get(row_key(row)) else {
+        return v;
+    };
+    for (q, vehicle, quantity) in [
+        (0, "pred", "lateral"),
+        (1, "ref", "lateral"),
+        (2, "pred", "speed"),
+        (3, "ref", "speed"),
+    ] {
+        for (h, &horizon) in HORIZONS.iter().enumerate() {
+            let Some(o) = ours[h].as_ref().and_then(|c| c.errors.rmse()[q]) else {
+                continue;
+            };
+            let best = [Baseline::ConstantVelocity, Baseline::ConstantAcceleration]
+                .into_iter()
+                .filter_map(|b| {
+                    let cell = baselines.get(b.key())?.get(events)?[h].as_ref()?;
+                    Some((cell.errors.rmse()[q]?, b))
+                })
+                .min_by(|a, b| a.0.total_cmp(&b.0));
+            let Some((baseline, b)) = best else { continue };
+            let ours_better = o <= baseline;
+            v.better += ours_better as usize;
+            v.cells.push(VerdictCell {
+                vehicle,
+                quantity,
+                horizon,
+                ours: o,
+                baseline,
+                baseline_name: b.label(),
+                ours_better,
+            });
+        }
+    }
+    v
+}
+
 /// Key of a row in the report maps.
 pub fn row_key(r: Row) -> &'static str {
     match r {
@@ -457,6 +588,9 @@ pub fn row_key(r: Row) -> &'static str {
         Row::Yield => "yield",
         Row::Pass => "pass",
         Row::PassNoTime => "pass_notime",
+        Row::KeepPaper => "keep_paper",
+        Row::YieldPaper => "yield_paper",
+        Row::PassPaper => "pass_paper",
     }
 }
 
@@ -515,7 +649,7 @@ fn bad_data(path: &str, reason: String) -> Error {
 /// Future states of a track at frames f+1..=f+n, or `None` if any is missing.
 fn future(traffic: &Traffic, a: &Agent, f: i64, n: usize) -> Option<Vec<[f64; 3]>> {
     (1..=n as i64)
-        .map(|k| events::agent_at(traffic, a, f, f + k).map(|(x, y, v)| [x, y, v]))
+        .map(|k| events::agent_at(traffic, a, f, f + k).map(|s| [s.x, s.y, s.v]))
         .collect()
 }
 
@@ -560,7 +694,7 @@ pub fn evaluate(prepared: &Path, models: Arc<ModelSet>, opts: &EvalOptions) -> R
             ));
         }
         let tracks = ngsim::read(path)?;
-        let traffic = Traffic::new(road::read(&road_path)?, &tracks, &EkfParams::default());
+        let traffic = Traffic::new(road::read(&road_path)?, &tracks, &Estimators::default());
         traffics.insert(s.path.clone(), traffic);
     }
 
@@ -611,7 +745,7 @@ pub fn evaluate(prepared: &Path, models: Arc<ModelSet>, opts: &EvalOptions) -> R
             let mut rows = Vec::new();
             let mut cases = Vec::new();
             for f in ev.start..ev.end {
-                let Some(lab) = events::label(traffic, ev, f) else {
+                let Some(lab) = events::label(traffic, ev, f, Inputs::Causal) else {
                     continue;
                 };
                 rows.push(SimpRow {
@@ -691,12 +825,16 @@ pub fn evaluate(prepared: &Path, models: Arc<ModelSet>, opts: &EvalOptions) -> R
         opts.sampler.final_density_epsilon,
     );
 
-    // One sampling task per (case, row).
+    // One sampling task per (case, row): the case's served row and its ablations, where the
+    // model directory has their decoders.
     let mut tasks: Vec<(usize, Row)> = Vec::new();
     for (i, c) in cases.iter().enumerate() {
-        tasks.push((i, c.row));
-        if c.row == Row::Pass && models.decoders.contains_key(&MotionModel::PassNoTime) {
-            tasks.push((i, Row::PassNoTime));
+        for &r in c.row.sampled_for() {
+            if models.decoder_in(r.model(), r.layout()).is_ok()
+                && models.decoder_in(MotionModel::Keep, r.layout()).is_ok()
+            {
+                tasks.push((i, r));
+            }
         }
     }
     tasks.sort_by_key(|&(i, r)| (r, i));
@@ -711,7 +849,11 @@ pub fn evaluate(prepared: &Path, models: Arc<ModelSet>, opts: &EvalOptions) -> R
     let sampled: Vec<Result<Vec<Scored>>> = groups
         .par_iter()
         .map(|g| {
-            let decoder = models.decoder(g[0].1.model())?;
+            let row = g[0].1;
+            let decoders = sampler::Decoders {
+                area: models.decoder_in(row.model(), row.layout())?,
+                keep: models.decoder_in(MotionModel::Keep, row.layout())?,
+            };
             let area_tasks: Vec<AreaTask> = g
                 .iter()
                 .map(|&(i, r)| {
@@ -723,12 +865,11 @@ pub fn evaluate(prepared: &Path, models: Arc<ModelSet>, opts: &EvalOptions) -> R
                         pred: Agent::of(&c.lab.pred),
                         n: opts.samples,
                         horizon_steps: c.steps,
-                        length: RolloutLength::Horizon,
                         seed: sampler::task_seed(opts.seed, i, r as usize),
                     }
                 })
                 .collect();
-            let out = sampler::sample_group(&area_tasks, decoder, &opts.sampler)?;
+            let out = sampler::sample_group(&area_tasks, decoders, &opts.sampler)?;
             Ok(g.iter()
                 .zip(out)
                 .map(|(&(i, r), s)| ((i, r), score_case(&cases[i], &s, opts)))
@@ -790,10 +931,21 @@ pub fn evaluate(prepared: &Path, models: Arc<ModelSet>, opts: &EvalOptions) -> R
         baselines_out.insert(key, per);
     }
 
+    let verdicts = [Row::Keep, Row::Yield, Row::Pass, Row::PassNoTime]
+        .into_iter()
+        .chain([Row::KeepPaper, Row::YieldPaper, Row::PassPaper])
+        .map(|r| {
+            (
+                row_key(r).to_string(),
+                verdict(r, &models_out, &baselines_out),
+            )
+        })
+        .collect();
     let predictor = Predictor::new(models.clone(), 2)?;
     let served = served_scores(&predictor, &cases, opts)?;
     let scenes = scene_plots(&predictor, &cases, &case_event, opts)?;
     Ok(Report {
+        verdicts,
         title: opts.title.clone(),
         prepared: prepared.display().to_string(),
         data_sha256: summary.data_sha256,
@@ -881,7 +1033,7 @@ fn simp_metrics(
         confusion: [[0; N_AREAS]; N_AREAS],
         calibration: Calibration::new(10),
         ece: 0.0,
-        ttlc_error: BinnedError::new(vec![0.0, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0]),
+        ttlc_error: BinnedError::new(vec![0.0, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0, 5.0, 6.0]),
         truth_passes_final_check: [0; N_AREAS],
         final_density_epsilon: epsilon,
     };
@@ -959,9 +1111,19 @@ fn score_case(c: &Case, s: &AreaSamples, opts: &EvalOptions) -> ModelCell {
     cell
 }
 
-/// A baseline's errors on one case.
-fn score_baseline(c: &Case, b: Baseline) -> BaselineCell {
-    let p = &c.lab.pred;
+/// A vehicle's start for the baselines.
+fn start_of(a: &Agent) -> Start {
+    Start {
+        x: a.x,
+        y: a.y,
+        lateral_velocity: a.lateral_velocity,
+        speed: a.speed,
+        acceleration: a.acceleration,
+    }
+}
+
+/// A baseline's prediction of P on one case: (x, y, speed) per step.
+fn baseline_pred(c: &Case, b: Baseline) -> Vec<[f64; 3]> {
     let crossing = c.lab.areas[c.lab.area.index()]
         .crossing_mark
         .filter(|_| c.row != Row::Keep)
@@ -969,43 +1131,31 @@ fn score_baseline(c: &Case, b: Baseline) -> BaselineCell {
             mark,
             time: c.steps as f64 * DT,
         });
-    let start = Start {
-        x: p.x,
-        lateral_velocity: p.lateral_velocity,
-        speed: p.speed,
-        acceleration: p.acceleration,
-    };
+    baselines::predict(b, &start_of(&Agent::of(&c.lab.pred)), crossing, c.steps, DT)
+}
+
+/// A baseline's errors on one case.
+fn score_baseline(c: &Case, b: Baseline) -> BaselineCell {
     let mut cell = BaselineCell {
         cases: 1,
         ..Default::default()
     };
+    let lateral_speed = |p: [f64; 3]| [p[0], p[2]];
     cell.errors.add_pred(
-        baselines::predict(b, &start, crossing, c.steps, DT).into_iter(),
+        baseline_pred(c, b).into_iter().map(lateral_speed),
         &c.truth_pred,
     );
     if let Some(tr) = &c.truth_ref {
-        let r = &c.lab.reference;
-        let lateral_velocity =
-            r.id.and_then(|id| c.lab.scene.get(id))
-                .map_or(0.0, |v| v.lateral_velocity);
-        let rs = Start {
-            x: r.x,
-            lateral_velocity,
-            speed: r.speed,
-            acceleration: r.acceleration,
-        };
         // The reference keeps its lane: the lane-change baseline holds its lateral position.
-        cell.errors.add_ref(
-            baselines::predict(b, &rs, None, c.steps, DT).into_iter(),
-            tr,
-        );
+        let r = baselines::predict(b, &start_of(&c.lab.reference), None, c.steps, DT);
+        cell.errors.add_ref(r.into_iter().map(lateral_speed), tr);
     }
     cell
 }
 
 /// What a planner gets: the service asked for K samples over the case's horizon (every area,
-/// N_s split by SIMP's weights, roll-outs of min(T, horizon)), scored against the truth over
-/// the steps each sample covers.
+/// N_s split by SIMP's weights, full-horizon roll-outs), scored against the truth, beside
+/// constant velocity and constant acceleration on the same cases.
 fn served_scores(
     predictor: &Predictor,
     cases: &[Case],
@@ -1058,12 +1208,18 @@ fn served_scores(
                 }
             }
         }
-        // Each sample against the truth over the steps it covers.
+        // Each sample against the truth (every sample covers the whole horizon).
         let scored: Vec<(f64, f64)> = paths
             .iter()
             .filter(|p| !p.is_empty())
             .map(|p| metrics::ade_fde(p, &truth[..p.len().min(truth.len())]))
             .collect();
+        let xy =
+            |b| -> Vec<[f64; 2]> { baseline_pred(c, b).iter().map(|p| [p[0], p[1]]).collect() };
+        (cell.cv_ade_sum, cell.cv_fde_sum) =
+            metrics::ade_fde(&xy(Baseline::ConstantVelocity), &truth);
+        (cell.ca_ade_sum, cell.ca_fde_sum) =
+            metrics::ade_fde(&xy(Baseline::ConstantAcceleration), &truth);
         if let (Some(ade), Some(fde)) = (
             scored.iter().map(|s| s.0).reduce(f64::min),
             scored.iter().map(|s| s.1).reduce(f64::min),

@@ -22,9 +22,9 @@ fn plot_err(path: &Path, e: impl std::fmt::Display) -> Error {
 
 fn row_colour(r: Row) -> RGBColor {
     match r {
-        Row::Keep => KEEP,
-        Row::Yield => YIELD,
-        Row::Pass => PASS,
+        Row::Keep | Row::KeepPaper => KEEP,
+        Row::Yield | Row::YieldPaper => YIELD,
+        Row::Pass | Row::PassPaper => PASS,
         Row::PassNoTime => PASS_NOTIME,
     }
 }

@@ -63,6 +63,63 @@ pub fn write(report: &Report, out: &Path) -> Result<Vec<PathBuf>> {
     Ok(files)
 }
 
+/// The verdict: every model cell against the better of constant velocity and constant
+/// acceleration on the same cases, with the count of cells won.
+fn verdict_section(s: &mut String, r: &Report, hz: &str) {
+    let _ = writeln!(
+        s,
+        "## Verdict: ours against the better kinematic baseline\n"
+    );
+    let _ = writeln!(
+        s,
+        "Each cell: our RMSE / the lower of constant velocity's and constant acceleration's on \
+         the same cases, marked ✓ where ours is at or below it.\n"
+    );
+    let _ = writeln!(
+        s,
+        "| Model | Vehicle | Quantity | {hz} |\n{}|",
+        "|---".repeat(3 + HORIZONS.len())
+    );
+    let mut counts = Vec::new();
+    for row in Row::ALL {
+        let Some(v) = r.verdicts.get(row_key(row)) else {
+            continue;
+        };
+        if v.cells.is_empty() {
+            continue;
+        }
+        for vehicle in ["pred", "ref"] {
+            for quantity in ["lateral", "speed"] {
+                let cells = per_horizon(|h| {
+                    v.cells
+                        .iter()
+                        .find(|c| {
+                            c.vehicle == vehicle
+                                && c.quantity == quantity
+                                && c.horizon == HORIZONS[h]
+                        })
+                        .map_or("-".into(), |c| {
+                            format!(
+                                "{:.2} / {:.2} {}",
+                                c.ours,
+                                c.baseline,
+                                if c.ours_better { "✓" } else { "✗" }
+                            )
+                        })
+                });
+                let _ = writeln!(s, "| {} | {vehicle} | {quantity} | {cells} |", row.label());
+            }
+        }
+        counts.push(format!(
+            "{}: ours better in {} of {} cells",
+            row.label(),
+            v.better,
+            v.cells.len()
+        ));
+    }
+    let _ = writeln!(s, "\n{}.\n", counts.join("; "));
+}
+
 /// The Markdown report.
 pub fn markdown(r: &Report, scene_files: &[(String, String)]) -> String {
     let mut s = String::new();
@@ -99,15 +156,21 @@ pub fn markdown(r: &Report, scene_files: &[(String, String)]) -> String {
     let _ = writeln!(
         s,
         "Protocol (paper Section IV-A): each lane change is predicted from h = 4, 3, 2, 1.5, 1 \
-         and 0.5 s before its crossing, each lane keep from 4 s before its window's end. \
-         {} samples per case are drawn by the service's sampler from the ground-truth motion \
-         model only (the area the vehicle really enters, with that area's reference), over the \
-         whole horizon, T from SIMP's TTLC distribution of that area (pass w/o time: the \
-         ablation decoder, which does not see T), with the served feasibility and final-state \
-         checks. RMSE pools squared errors over cases, samples and 0.1 s steps. Cells read \
-         `ours (paper)`; the paper's numbers are its Table I (NGSIM US-101). Reference columns \
-         use only cases whose reference is a real vehicle seen over the whole horizon. Seed {}; \
-         {:.1} s on this machine.\n",
+         and 0.5 s before its crossing, each lane keep from 4 s before its window's end. Every \
+         predictor, ours and the baselines, gets the scene as a planner's tracker knows it: the \
+         forward filter's estimates up to the prediction start (causal); the truths are the \
+         smoothed tracks. {} samples per case are drawn by the service's sampler from the \
+         ground-truth motion model only (the area the vehicle really enters, with that area's \
+         reference), rolled out as served: the whole horizon, the lane-change model until the \
+         insertion (first step at or after T past the lane mark), then the keep model in the \
+         target lane; T from SIMP's TTLC distribution of that area (pass w/o time: the ablation \
+         decoder, which does not see T and inserts when it crosses); with the served \
+         feasibility and final-state checks. The \"paper state\" rows use decoders trained on \
+         the paper's s_t (no lateral velocity, no lane geometry; displacement actions), \
+         rolled out the same way. RMSE pools squared errors over cases, samples and 0.1 s \
+         steps. Cells read `ours (paper)`; the paper's numbers are its Table I (NGSIM US-101). \
+         Reference columns use only cases whose reference is a real vehicle seen over the whole \
+         horizon. Seed {}; {:.1} s on this machine.\n",
         r.samples, r.seed, r.seconds
     );
 
@@ -150,6 +213,7 @@ pub fn markdown(r: &Report, scene_files: &[(String, String)]) -> String {
     }
     s.push('\n');
 
+    verdict_section(&mut s, r, &hz);
     let _ = writeln!(s, "## Baselines on the same cases\n");
     let _ = writeln!(
         s,
@@ -174,17 +238,19 @@ pub fn markdown(r: &Report, scene_files: &[(String, String)]) -> String {
                 });
                 let _ = writeln!(s, "| {g} | {} | {cells} |", b.label());
             }
-            let ours_row = match g {
-                "keep" => Row::Keep,
-                "yield" => Row::Yield,
-                _ => Row::Pass,
+            let ours_rows: &[Row] = match g {
+                "keep" => &[Row::Keep, Row::KeepPaper],
+                "yield" => &[Row::Yield, Row::YieldPaper],
+                _ => &[Row::Pass, Row::PassNoTime, Row::PassPaper],
             };
-            let cells = per_horizon(|h| {
-                f2(r.models[row_key(ours_row)][h]
-                    .as_ref()
-                    .and_then(|c| c.errors.rmse()[q]))
-            });
-            let _ = writeln!(s, "| {g} | **ours ({})** | {cells} |", ours_row.label());
+            for &ours_row in ours_rows {
+                let cells = per_horizon(|h| {
+                    f2(r.models[row_key(ours_row)][h]
+                        .as_ref()
+                        .and_then(|c| c.errors.rmse()[q]))
+                });
+                let _ = writeln!(s, "| {g} | **ours ({})** | {cells} |", ours_row.label());
+            }
         }
         s.push('\n');
     }
@@ -229,15 +295,15 @@ pub fn markdown(r: &Report, scene_files: &[(String, String)]) -> String {
     let _ = writeln!(
         s,
         "The same cases sent through the whole service: every area, K = {} samples split by \
-         SIMP's weights, roll-outs of min(T, horizon) as served. Top area: the most likely area \
-         is the true one. True-area share: samples allocated to the true area. minADE/minFDE \
-         over the K samples, each sample scored over the steps it covers (FDE at its last \
-         step); a miss is minFDE above {} m.\n",
+         SIMP's weights, full-horizon roll-outs as served. Top area: the most likely area is the \
+         true one. True-area share: samples allocated to the true area. minADE/minFDE of P's \
+         position over the K samples; a miss is minFDE above {} m. Beside them, the ADE/FDE of \
+         constant velocity and constant acceleration on the same cases.\n",
         r.k, r.miss_threshold_m
     );
     let _ = writeln!(
         s,
-        "| Events | horizon | cases | top area | true-area share | minADE (m) | minFDE (m) | miss rate |\n|---|---|---|---|---|---|---|---|"
+        "| Events | horizon | cases | top area | true-area share | minADE (m) | minFDE (m) | miss rate | CV ADE / FDE (m) | CA ADE / FDE (m) |\n|---|---|---|---|---|---|---|---|---|---|"
     );
     for (g, label) in [("keep", "keep"), ("yield", "yield"), ("pass", "pass")] {
         for (h, hv) in HORIZONS.iter().enumerate() {
@@ -247,13 +313,17 @@ pub fn markdown(r: &Report, scene_files: &[(String, String)]) -> String {
             let per = |x: f64| (c.cases > 0).then(|| x / c.cases as f64);
             let _ = writeln!(
                 s,
-                "| {label} | {hv} s | {} | {} | {} | {} | {} | {} |",
+                "| {label} | {hv} s | {} | {} | {} | {} | {} | {} | {} / {} | {} / {} |",
                 c.cases,
                 f3(per(c.top_area_hits as f64)),
                 f3((c.samples > 0).then(|| c.true_area_samples as f64 / c.samples as f64)),
                 f2(per(c.min_ade_sum)),
                 f2(per(c.min_fde_sum)),
                 f3(per(c.misses as f64)),
+                f2(per(c.cv_ade_sum)),
+                f2(per(c.cv_fde_sum)),
+                f2(per(c.ca_ade_sum)),
+                f2(per(c.ca_fde_sum)),
             );
         }
     }

@@ -36,6 +36,8 @@ impl TestServer {
         let mut args = ServeArgs::defaults();
         args.models = models_dir();
         args.workers = 2;
+        // Debug builds on a shared 2-core machine: the deadline is tested where it is set.
+        args.deadline_ms = 30_000;
         tweak(&mut args);
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
             .await

@@ -5,6 +5,8 @@ import os
 import numpy as np
 
 MODELS = ["yield", "pass", "keep", "pass_notime"]
+# Decoders on the paper's state (ablation rows of the evaluation), in `cvae_paper/`.
+PAPER_MODELS = ["yield", "pass", "keep"]
 
 
 def summary(root):
@@ -17,8 +19,8 @@ def simp(root, split):
     return {k: np.load(os.path.join(d, f"{k}.npy")) for k in ["features", "mask", "area", "y", "event"]}
 
 
-def cvae(root, model, split):
-    d = os.path.join(root, "cvae", model, split)
+def cvae(root, model, split, layout="lateral"):
+    d = os.path.join(root, "cvae" if layout == "lateral" else "cvae_paper", model, split)
     return {k: np.load(os.path.join(d, f"{k}.npy")) for k in ["cond", "action", "event"]}
 
 

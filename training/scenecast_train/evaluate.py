@@ -12,11 +12,11 @@ import torch
 from onnx.reference import ReferenceEvaluator
 
 from . import data
-from .train import LATENT, simp_metrics
+from .train import ACTION_COLUMNS, LATENT, simp_metrics
 
 
-def concat(root, kind, name=None):
-    parts = [data.simp(root, s) if kind == "simp" else data.cvae(root, name, s) for s in ("train", "test")]
+def concat(root, kind, name=None, layout="lateral"):
+    parts = [data.simp(root, s) if kind == "simp" else data.cvae(root, name, s, layout) for s in ("train", "test")]
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
@@ -29,26 +29,29 @@ def main():
     args = ap.parse_args()
     with open(os.path.join(args.models, "manifest.json")) as f:
         manifest = json.load(f)
-    load = (lambda kind, name=None: concat(args.data, kind, name)) if args.split == "all" else (
-        lambda kind, name=None: data.simp(args.data, "test") if kind == "simp" else data.cvae(args.data, name, "test"))
+    load = (lambda kind, name=None, layout="lateral": concat(args.data, kind, name, layout)) if args.split == "all" else (
+        lambda kind, name=None, layout="lateral": data.simp(args.data, "test") if kind == "simp" else data.cvae(args.data, name, "test", layout))
     out = {}
     simp = ReferenceEvaluator(os.path.join(args.models, manifest["simp"]["file"]))
     d = load("simp")
     run = lambda x: torch.as_tensor(simp.run(None, {"features": x.numpy()})[0])
     out["simp"] = simp_metrics(run, d, manifest["simp"]["n_components"])
-    for name, spec in manifest["decoders"].items():
-        d = load("cvae", name)
+    decoders = [(name, spec) for name, spec in manifest["decoders"].items()]
+    decoders += [(f"{name}_paper", spec) for name, spec in manifest.get("paper_decoders", {}).items()]
+    for key, spec in decoders:
+        name = key.removesuffix("_paper")
+        d = load("cvae", name, spec["layout"])
         if not len(d["action"]):
-            out[name] = {"rows": 0}
+            out[key] = {"rows": 0}
             continue
         dec = ReferenceEvaluator(os.path.join(args.models, spec["file"]))
         z = np.random.default_rng(args.seed).standard_normal((len(d["cond"]), LATENT)).astype(np.float32)
         pred = dec.run(None, {spec["input"]: np.concatenate([d["cond"].astype(np.float32), z], axis=1)})[0]
-        out[name] = {
+        out[key] = {
             "rows": int(len(pred)),
             "prior_sample_rmse": np.sqrt(((pred - d["action"]) ** 2).mean(0)).tolist(),
             "action_std": d["action"].std(0).tolist(),
-            "columns": ["dx_pred", "dv_pred", "dx_ref", "dv_ref"],
+            "columns": ACTION_COLUMNS[spec["layout"]],
         }
     print(json.dumps(out, indent=1))
 

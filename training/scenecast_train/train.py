@@ -19,16 +19,40 @@ from . import data
 from .models import N_AREAS, RAW, Cvae, DecoderExport, Simp, SimpExport, cvae_loss, simp_loss
 
 LATENT = 3
+# What the four action columns are in each state layout (src/features.rs, docs/motion-models.md):
+# the lateral layout mirrors lateral quantities into the direction of the move.
+ACTION_COLUMNS = {
+    "lateral": ["dvx_pred (mirrored)", "dv_pred", "dvx_ref (mirrored)", "dv_ref"],
+    "paper": ["dx_pred", "dv_pred", "dx_ref", "dv_ref"],
+}
 
 
 def log(msg):
     print(msg, flush=True)
 
 
+# No input is normalised by a spread the training data does not have (a feature that is
+# constant in the simulation would become a huge input elsewhere): every standard deviation is
+# at least STD_FLOOR_ABS + STD_FLOOR_REL * |mean|, recorded in the manifest and checked by
+# tests/models.rs.
+STD_FLOOR_ABS = 0.01
+STD_FLOOR_REL = 0.05
+
+
+def std_floor(mean):
+    return STD_FLOOR_ABS + STD_FLOOR_REL * np.abs(mean)
+
+
 def stats(x):
     mean = x.mean(axis=0) if len(x) else np.zeros(x.shape[1])
     std = x.std(axis=0) if len(x) else np.ones(x.shape[1])
-    return mean.astype(np.float32), np.where(std < 1e-6, 1.0, std).astype(np.float32)
+    return mean.astype(np.float32), np.maximum(std, std_floor(mean)).astype(np.float32)
+
+
+def norm_record(names, mean, std):
+    """What the manifest says about one input normalisation."""
+    return {"names": list(names), "mean": [float(v) for v in mean], "std": [float(v) for v in std],
+            "floor": {"abs": STD_FLOOR_ABS, "rel": STD_FLOOR_REL}}
 
 
 def batches(n, size, rng):
@@ -37,9 +61,9 @@ def batches(n, size, rng):
         yield idx[i:i + size]
 
 
-def fit(name, step_fn, eval_fn, params, n_train, args, rng, max_epochs):
+def fit(name, step_fn, eval_fn, params, n_train, args, rng, max_epochs, weight_decay=0.0):
     """Adam with early stopping on the validation loss; returns the best state and history."""
-    opt = torch.optim.Adam(params(), lr=args.lr)
+    opt = torch.optim.AdamW(params(), lr=args.lr, weight_decay=weight_decay)
     best, best_state, bad, history = math.inf, None, 0, []
     steps = 0
     for epoch in range(1, max_epochs + 1):
@@ -101,7 +125,7 @@ def train_simp(root, args, rng):
     y_mean, y_std = stats(tr["y"][fit_rows])
     norm = lambda d: (t((d["features"] - x_mean) / x_std), t(d["mask"]), t(d["area"], torch.long), t((d["y"] - y_mean) / y_std))
     X, Mk, A, Y = norm(tr)
-    model = Simp(X.shape[1], args.components)
+    model = Simp(X.shape[1], args.components, dropout=args.simp_dropout)
     fi, vi = np.flatnonzero(fit_rows), np.flatnonzero(val_rows)
     # W1, W2: put the two terms on the same order of magnitude at initialisation (paper).
     with torch.no_grad():
@@ -115,11 +139,14 @@ def train_simp(root, args, rng):
         return simp_loss(model(X[rows]), Mk[rows], A[rows], Y[rows], args.components, w1, w2)[0]
 
     step, evaluate = step_and_evaluate(model, loss_of, fi, vi)
-    history = fit("simp", step, evaluate, model.parameters, len(fi), args, rng, args.max_epochs)
+    history = fit("simp", step, evaluate, model.parameters, len(fi), args, rng, args.max_epochs,
+                  weight_decay=args.simp_weight_decay)
     model.eval()
     export = SimpExport(model, x_mean, x_std, y_mean, y_std).eval()
     metrics = {name: simp_metrics(export, d, args.components) for name, d in [("test", te)] if len(d["area"])}
-    return export, {"history": history, "w1": w1, "w2": w2, "held_out": metrics}, te
+    info = {"history": history, "w1": w1, "w2": w2, "held_out": metrics,
+            "normalisation": norm_record(data.summary(root)["feature_names"], x_mean, x_std)}
+    return export, info, te
 
 
 def simp_metrics(export, d, m):
@@ -145,22 +172,22 @@ def simp_metrics(export, d, m):
     }
 
 
-def train_cvae(root, name, args, rng):
-    tr, te = data.cvae(root, name, "train"), data.cvae(root, name, "test")
+def train_cvae(root, name, layout, args, rng):
+    tr, te = data.cvae(root, name, "train", layout), data.cvae(root, name, "test", layout)
     fit_rows, val_rows = data.by_event_split(tr["event"], 0.1, args.seed)
     c_mean, c_std = stats(tr["cond"][fit_rows])
     a_mean, a_std = stats(tr["action"][fit_rows])
     C, Act = t((tr["cond"] - c_mean) / c_std), t((tr["action"] - a_mean) / a_std)
     model = Cvae(C.shape[1], latent=LATENT)
     fi, vi = np.flatnonzero(fit_rows), np.flatnonzero(val_rows)
-    log(f"[{name}] {len(fi)} fit rows, {len(vi)} validation rows")
+    log(f"[{name}, {layout} state] {len(fi)} fit rows, {len(vi)} validation rows")
 
     def loss_of(rows):
         recon, mu, logvar = model(C[rows], Act[rows])
         return cvae_loss(recon, Act[rows], mu, logvar)[0]
 
     step, evaluate = step_and_evaluate(model, loss_of, fi, vi)
-    history = fit(name, step, evaluate, model.parameters, len(fi), args, rng, args.cvae_epochs)
+    history = fit(f"{name}/{layout}", step, evaluate, model.parameters, len(fi), args, rng, args.cvae_epochs)
     model.eval()
     export = DecoderExport(model, c_mean, c_std, a_mean, a_std).eval()
     metrics = {}
@@ -177,9 +204,10 @@ def train_cvae(root, name, args, rng):
             "reconstruction_rmse": ((raw - truth) ** 2).mean(0).sqrt().tolist(),
             "prior_sample_rmse": ((prior - truth) ** 2).mean(0).sqrt().tolist(),
             "action_std": truth.std(0).tolist(),
-            "columns": ["dx_pred", "dv_pred", "dx_ref", "dv_ref"],
+            "columns": ACTION_COLUMNS[layout],
         }
-    return export, {"history": history, "held_out": metrics}, te
+    names = data.summary(root)["condition_names" if layout == "lateral" else "paper_condition_names"][name]
+    return export, {"history": history, "held_out": metrics, "normalisation": norm_record(names, c_mean, c_std)}, te
 
 
 def export_onnx(module, args_, path, inputs, output):
@@ -205,8 +233,12 @@ def main():
     ap.add_argument("--max-epochs", type=int, default=15, help="SIMP epochs at most")
     ap.add_argument("--cvae-epochs", type=int, default=80, help="epochs at most per CVAE (they are cheap)")
     ap.add_argument("--patience", type=int, default=3)
+    ap.add_argument("--simp-dropout", type=float, default=0.1)
+    ap.add_argument("--simp-weight-decay", type=float, default=0.0)
     ap.add_argument("--max-steps", type=int, default=0, help="stop each model after this many steps (tests)")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--paper-state", action=argparse.BooleanOptionalAction, default=True,
+                    help="also train the yield, pass and keep decoders on the paper's state (the evaluation's ablation rows)")
     args = ap.parse_args()
     torch.manual_seed(args.seed)
     torch.set_num_threads(args.threads)
@@ -219,19 +251,24 @@ def main():
     export_onnx(simp, (torch.zeros(2, len(summary["feature_names"])),), os.path.join(args.out, "simp.onnx"), ["features"], "simp_out")
     feats = simp_te["features"][:8] if len(simp_te["area"]) >= 8 else data.simp(args.data, "train")["features"][:8]
     gold = {"simp": golden(simp, (t(feats),), ["features"], "simp_out")}
-    decoders, training = {}, {"simp": simp_info}
-    for name in data.MODELS:
-        dec, info, te = train_cvae(args.data, name, args, rng)
-        n_cond = len(summary["condition_names"][name])
-        file = f"{name}_decoder.onnx"
+    decoders, paper_decoders, training = {}, {}, {"simp": simp_info}
+    sets = [("lateral", name) for name in data.MODELS]
+    if args.paper_state:
+        sets += [("paper", name) for name in data.PAPER_MODELS]
+    for layout, name in sets:
+        dec, info, te = train_cvae(args.data, name, layout, args, rng)
+        names = summary["condition_names" if layout == "lateral" else "paper_condition_names"][name]
+        key = name if layout == "lateral" else f"{name}_paper"
+        file = f"{key}_decoder.onnx"
         # One input row per sample: the condition, then z.
-        export_onnx(dec, (torch.zeros(2, n_cond + LATENT),), os.path.join(args.out, file), ["cond_z"], "action")
-        cond = te["cond"][:8] if len(te["cond"]) >= 8 else data.cvae(args.data, name, "train")["cond"][:8]
+        export_onnx(dec, (torch.zeros(2, len(names) + LATENT),), os.path.join(args.out, file), ["cond_z"], "action")
+        cond = te["cond"][:8] if len(te["cond"]) >= 8 else data.cvae(args.data, name, "train", layout)["cond"][:8]
         z = torch.randn(len(cond), LATENT, generator=torch.Generator().manual_seed(args.seed))
-        gold[name] = golden(dec, (torch.cat([t(cond), z], dim=1),), ["cond_z"], "action")
-        decoders[name] = {"file": file, "input": "cond_z", "output": "action",
-                          "condition_names": summary["condition_names"][name], "latent_dim": LATENT}
-        training[name] = info
+        gold[key] = golden(dec, (torch.cat([t(cond), z], dim=1),), ["cond_z"], "action")
+        spec = {"file": file, "input": "cond_z", "output": "action", "layout": layout,
+                "condition_names": names, "latent_dim": LATENT}
+        (decoders if layout == "lateral" else paper_decoders)[name] = spec
+        training[key] = info
     for name, g in gold.items():
         with open(os.path.join(args.out, "golden", f"{name}.json"), "w") as f:
             json.dump(g, f)
@@ -243,6 +280,7 @@ def main():
         "simp": {"file": "simp.onnx", "input": "features", "output": "simp_out", "n_areas": N_AREAS,
                  "n_components": args.components},
         "decoders": decoders,
+        "paper_decoders": paper_decoders,
         "golden": {name: f"golden/{name}.json" for name in gold},
         "training": {
             "data": {"sha256": summary["data_sha256"], "sources": summary["sources"], "simp_rows": summary["simp_rows"],
@@ -250,6 +288,7 @@ def main():
             "seed": args.seed,
             "hyperparameters": {k: v for k, v in vars(args).items() if k not in ("data", "out")},
             "versions": {"torch": torch.__version__, "numpy": np.__version__},
+            "simp_inputs": summary.get("inputs"),
             "seconds": round(time.time() - t0, 1),
             "models": training,
         },
