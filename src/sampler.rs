@@ -239,6 +239,18 @@ enum Role {
     ReferenceBehindPred,
 }
 
+impl Role {
+    /// The (predicted, reference) pair of this row, picked from P's, the reference's and the
+    /// new leader's values of anything (states, footprints).
+    fn pair<T: Copy>(self, p: T, r: T, l: T) -> (T, T) {
+        match self {
+            Role::Change | Role::PredBehindReference => (p, r),
+            Role::PredBehindLeader => (p, l),
+            Role::ReferenceBehindPred => (r, p),
+        }
+    }
+}
+
 /// Why a trajectory must be drawn again.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Failure {
@@ -268,11 +280,7 @@ struct Rollout {
 
 impl Rollout {
     fn joint(&self, role: Role) -> JointState {
-        let (pred, reference) = match role {
-            Role::Change | Role::PredBehindReference => (self.p, self.r),
-            Role::PredBehindLeader => (self.p, self.l),
-            Role::ReferenceBehindPred => (self.r, self.p),
-        };
+        let (pred, reference) = role.pair(self.p, self.r, self.l);
         JointState { pred, reference }
     }
 
@@ -335,11 +343,7 @@ impl TaskRun<'_, '_> {
     }
 
     fn footprints(&self, role: Role) -> Footprints {
-        let (pred, reference) = match role {
-            Role::Change | Role::PredBehindReference => (self.fp_pred, self.fp_ref),
-            Role::PredBehindLeader => (self.fp_pred, self.fp_leader),
-            Role::ReferenceBehindPred => (self.fp_ref, self.fp_pred),
-        };
+        let (pred, reference) = role.pair(self.fp_pred, self.fp_ref, self.fp_leader);
         Footprints { pred, reference }
     }
 
