@@ -342,6 +342,16 @@ impl TaskRun<'_, '_> {
         self.ttlc.mean().clamp(DT, opts.max_ttlc)
     }
 
+    /// The lane geometry a row's condition and actions are expressed in: the area's for the
+    /// lane change, the target lane's (unmirrored) for the keep rows after it.
+    fn geometry(&self, role: Role) -> LaneGeometry {
+        if role == Role::Change {
+            self.task.area.geometry()
+        } else {
+            self.keep_geometry
+        }
+    }
+
     fn footprints(&self, role: Role) -> Footprints {
         let (pred, reference) = role.pair(self.fp_pred, self.fp_ref, self.fp_leader);
         Footprints { pred, reference }
@@ -423,11 +433,7 @@ impl Batch {
                 last_task = t;
             }
             let r = &run.roll[i];
-            let geometry = if role == Role::Change {
-                run.task.area.geometry()
-            } else {
-                run.keep_geometry
-            };
+            let geometry = run.geometry(role);
             let (cond, z) = self.input[k * rl..(k + 1) * rl].split_at_mut(cl);
             features::cvae_condition(
                 model,
@@ -445,18 +451,11 @@ impl Batch {
         charge_call(runs, rows.iter().map(|r| r.0));
         self.next.clear();
         self.next.resize(rows.len(), None);
-        let side = |runs: &[TaskRun], t: usize, role: Role| {
-            if role == Role::Change {
-                runs[t].task.area.geometry().side
-            } else {
-                1.0
-            }
-        };
         let check =
             |k: usize, actions: &[f32], next: &mut [Option<JointState>], runs: &[TaskRun]| {
                 let (t, i, role) = rows[k];
                 let a: [f32; N_ACTION] = std::array::from_fn(|c| actions[k * N_ACTION + c]);
-                let a = features::action_to_road(layout, side(runs, t, role), &a);
+                let a = features::action_to_road(layout, runs[t].geometry(role).side, &a);
                 let s = runs[t].roll[i].joint(role);
                 match opts
                     .limits
@@ -506,7 +505,7 @@ impl Batch {
             let run = &mut runs[t];
             run.redraws.step_clamped += 1;
             let a: [f32; N_ACTION] = std::array::from_fn(|c| self.actions[k * N_ACTION + c]);
-            let a = features::action_to_road(layout, side(runs, t, role), &a);
+            let a = features::action_to_road(layout, runs[t].geometry(role).side, &a);
             let run = &mut runs[t];
             let s = run.roll[i].joint(role);
             let n = kinematics::step(&s, &opts.limits.clamp(&s, &a, kind, DT), kind, DT);
