@@ -110,8 +110,17 @@ impl Row {
         }
     }
 
+    /// The event group (`keep`, `yield`, `pass`) whose cases this row is scored on.
+    pub(crate) fn events(self) -> &'static str {
+        match self.model() {
+            MotionModel::Keep => "keep",
+            MotionModel::Yield => "yield",
+            MotionModel::Pass | MotionModel::PassNoTime => "pass",
+        }
+    }
+
     /// The rows sampled for a case whose true motion model is `self` (a served row).
-    fn sampled_for(self) -> &'static [Row] {
+    pub(crate) fn sampled_for(self) -> &'static [Row] {
         match self {
             Row::Keep => &[Row::Keep, Row::KeepPaper],
             Row::Yield => &[Row::Yield, Row::YieldPaper],
@@ -538,11 +547,7 @@ fn verdict(
     models: &BTreeMap<String, Vec<Option<ModelCell>>>,
     baselines: &BTreeMap<String, BTreeMap<String, Vec<Option<BaselineCell>>>>,
 ) -> Verdict {
-    let events = match row.model() {
-        MotionModel::Keep => "keep",
-        MotionModel::Yield => "yield",
-        MotionModel::Pass | MotionModel::PassNoTime => "pass",
-    };
+    let events = row.events();
     let mut v = Verdict::default();
     let Some(ours) = models.get(row_key(row)) else {
         return v;
@@ -931,9 +936,8 @@ pub fn evaluate(prepared: &Path, models: Arc<ModelSet>, opts: &EvalOptions) -> R
         baselines_out.insert(key, per);
     }
 
-    let verdicts = [Row::Keep, Row::Yield, Row::Pass, Row::PassNoTime]
+    let verdicts = Row::ALL
         .into_iter()
-        .chain([Row::KeepPaper, Row::YieldPaper, Row::PassPaper])
         .map(|r| {
             (
                 row_key(r).to_string(),

@@ -228,7 +228,8 @@ pub fn markdown(r: &Report, scene_files: &[(String, String)]) -> String {
     for (q, qn) in QUANTITY.iter().enumerate() {
         let _ = writeln!(s, "**{qn}** ({})\n", if q < 2 { "m" } else { "m/s" });
         let _ = writeln!(s, "| Events | Baseline | {hz} |\n{sep}");
-        for g in ["keep", "yield", "pass"] {
+        for served in [Row::Keep, Row::Yield, Row::Pass] {
+            let g = served.events();
             for b in Baseline::ALL {
                 let key = b.key();
                 let cells = per_horizon(|h| {
@@ -238,12 +239,7 @@ pub fn markdown(r: &Report, scene_files: &[(String, String)]) -> String {
                 });
                 let _ = writeln!(s, "| {g} | {} | {cells} |", b.label());
             }
-            let ours_rows: &[Row] = match g {
-                "keep" => &[Row::Keep, Row::KeepPaper],
-                "yield" => &[Row::Yield, Row::YieldPaper],
-                _ => &[Row::Pass, Row::PassNoTime, Row::PassPaper],
-            };
-            for &ours_row in ours_rows {
+            for &ours_row in served.sampled_for() {
                 let cells = per_horizon(|h| {
                     f2(r.models[row_key(ours_row)][h]
                         .as_ref()
