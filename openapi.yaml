@@ -336,12 +336,24 @@ components:
     TargetPrediction:
       type: object
       additionalProperties: false
-      required: [id, lane, areas, redraws]
+      required: [id, lane, areas, redraws, out_of_distribution]
       properties:
         id: { type: integer }
         lane: { type: integer, minimum: 1 }
         areas: { type: array, minItems: 5, maxItems: 5, items: { $ref: '#/components/schemas/AreaPrediction' } }
         redraws: { $ref: '#/components/schemas/Redraws' }
+        out_of_distribution:
+          type: array
+          description: 'SIMP inputs far outside the training data (past the manifest''s training range by more than 10 % of its width): trust this prediction less. Empty when none are, or when the models record no training ranges.'
+          items: { $ref: '#/components/schemas/OutOfRange' }
+    OutOfRange:
+      type: object
+      additionalProperties: false
+      required: [feature, value, training_range]
+      properties:
+        feature: { type: string, description: 'SIMP feature name (GET /model lists them).' }
+        value: { type: number }
+        training_range: { type: array, minItems: 2, maxItems: 2, items: { type: number } }
     PredictResponse:
       type: object
       additionalProperties: false

@@ -2,6 +2,7 @@
 //! trusted values, and the response. `openapi.yaml` describes the same shapes.
 
 use crate::error::{Error, Result};
+use crate::out_of_distribution::OutOfRange;
 use crate::sampler::{Redraws, SamplerOptions, StepSummary};
 use crate::scene::{Scene, SceneInput, SceneLimits};
 use serde::{Deserialize, Serialize};
@@ -423,6 +424,10 @@ pub struct TargetPrediction {
     pub areas: Vec<AreaPrediction>,
     /// Redraws over all areas.
     pub redraws: RedrawCounts,
+    /// SIMP inputs far outside the models' training data (empty when all are inside, or when
+    /// the models record no training ranges): trust this prediction less.
+    #[serde(default)]
+    pub out_of_distribution: Vec<OutOfRange>,
 }
 
 /// Body of a successful `POST /predict`.

@@ -11,7 +11,7 @@ use std::path::Path;
 use tract_onnx::prelude::TypedSimpleState;
 
 /// A loaded decoder.
-#[derive(Debug)]
+#[derive(Debug, Clone)]
 pub struct Decoder {
     model: OnnxModel,
     kind: MotionModel,

@@ -3,9 +3,10 @@
 //! The flow of one request, module by module:
 //! `scene` (validated snapshot) -> `areas` (insertion areas, reference vehicles) ->
 //! `features` (SIMP input, CVAE conditions; shared with dataset preparation) -> `simp` (area
-//! weights and GMMs, via `gmm`) -> `sampler` (Algorithm 1 over the `cvae` decoders, with
+//! weights and GMMs, via `gmm`, calibrated by `simp_calibration`) -> `sampler` (Algorithm 1 over the `cvae` decoders, with
 //! `kinematics`) -> `api` (response), orchestrated by `predictor` and served by `server`.
-//! `models` loads the ONNX files and manifest; `modelgen` writes untrained models of the right
+//! `out_of_distribution` flags inputs outside the training data. `models` loads the ONNX files
+//! and manifest; `modelgen` writes untrained models of the right
 //! shapes for tests.
 
 pub mod api;
@@ -19,10 +20,12 @@ pub mod gmm;
 pub mod kinematics;
 pub mod modelgen;
 pub mod models;
+pub mod out_of_distribution;
 pub mod predictor;
 pub mod sampler;
 pub mod scene;
 pub mod server;
 pub mod simp;
+pub mod simp_calibration;
 
 pub use error::{Error, Result};

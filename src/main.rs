@@ -101,6 +101,25 @@ enum Command {
         #[arg(long, default_value = "held-out events")]
         title: String,
     },
+    /// Fit SIMP's post-hoc calibration on prepared real data, k-fold over disjoint window groups;
+    /// prints the held-out scores and, with --write, stores the fit in the models' manifest.
+    Calibrate {
+        /// Directory written by `prepare` from real data.
+        #[arg(long)]
+        data: PathBuf,
+        /// Model directory.
+        #[arg(long, env = "SCENECAST_MODELS", default_value = "models")]
+        models: PathBuf,
+        /// JSON file of the folds: `{"folds": [[source stem, ...], ...]}`.
+        #[arg(long)]
+        folds: PathBuf,
+        /// Write the calibration into `<models>/manifest.json`.
+        #[arg(long)]
+        write: bool,
+        /// Temperature and biases only, without the linear term in the features.
+        #[arg(long)]
+        no_linear: bool,
+    },
     /// Print a POST /predict body made from one recorded frame of NGSIM-format data (the forward
     /// filter's estimates up to that frame, as a planner's tracker knows them), e.g. to replay
     /// real traffic against the server.
@@ -245,6 +264,28 @@ fn main() -> anyhow::Result<()> {
             let report = scenecast::eval::evaluate(&data, set, &opts)?;
             for f in scenecast::eval::report::write(&report, &out)? {
                 eprintln!("wrote {}", f.display());
+            }
+            Ok(())
+        }
+        Command::Calibrate {
+            data,
+            models,
+            folds,
+            write,
+            no_linear,
+        } => {
+            let set = ModelSet::load(&models)?;
+            let folds = scenecast::eval::calibrate::Folds::read(&folds)?;
+            let run = scenecast::eval::calibrate::calibrate(&data, &set, &folds, !no_linear)?;
+            println!("{}", scenecast::eval::calibrate::summary_table(&run));
+            println!("frames per fold: {:?}", run.fold_rows);
+            println!("{}", serde_json::to_string_pretty(&run.spec)?);
+            if write {
+                let mut manifest = set.manifest.clone();
+                manifest.simp_calibration = Some(run.spec);
+                let path = models.join("manifest.json");
+                std::fs::write(&path, serde_json::to_string_pretty(&manifest)? + "\n")?;
+                eprintln!("wrote {}", path.display());
             }
             Ok(())
         }

@@ -377,6 +377,8 @@ pub fn write_models(dir: &Path, spec: &GenSpec) -> Result<()> {
         },
         decoders,
         paper_decoders,
+        simp_calibration: None,
+        training_ranges: None,
         extra: BTreeMap::from([(
             "note".to_string(),
             serde_json::Value::String(

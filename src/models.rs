@@ -8,7 +8,9 @@ use crate::areas::MotionModel;
 use crate::cvae::Decoder;
 use crate::error::{Error, Result};
 use crate::features::{self, SCHEMA_VERSION, SIMP_FEATURES, StateLayout};
+use crate::out_of_distribution::TrainingRanges;
 use crate::simp::Simp;
+use crate::simp_calibration::{CalibrationSpec, SimpCalibration};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -68,6 +70,14 @@ pub struct Manifest {
     /// evaluation reports as the "paper state" rows; the service never serves them.
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub paper_decoders: BTreeMap<String, DecoderSpec>,
+    /// Post-hoc calibration of SIMP fitted on real data (`scenecast calibrate`); none means
+    /// the identity.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub simp_calibration: Option<CalibrationSpec>,
+    /// Per SIMP feature, the range of the training rows: inputs far outside it are flagged in
+    /// every response (`out_of_distribution`). None: nothing is flagged.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub training_ranges: Option<TrainingRanges>,
     /// Anything else the trainer records (data summary and hash, seeds, held-out losses).
     #[serde(default, flatten)]
     pub extra: BTreeMap<String, serde_json::Value>,
@@ -106,6 +116,15 @@ impl Manifest {
                     )));
                 }
                 None => {}
+            }
+        }
+        if let Some(r) = &self.training_ranges {
+            r.check()?;
+        }
+        if let Some(c) = &self.simp_calibration {
+            for cal in std::iter::once(&c.served).chain(c.folds.iter().map(|f| &f.calibration)) {
+                cal.check()
+                    .map_err(|e| Error::Model(format!("simp_calibration: {e}")))?;
             }
         }
         for (name, d) in &self.paper_decoders {
@@ -288,7 +307,8 @@ impl OnnxModel {
 }
 
 /// Everything the predictor needs: SIMP and the decoders, with the manifest they came from.
-#[derive(Debug)]
+/// Cloning is cheap: the optimised graphs are shared.
+#[derive(Debug, Clone)]
 pub struct ModelSet {
     /// The manifest.
     pub manifest: Manifest,
@@ -307,7 +327,12 @@ impl ModelSet {
     pub fn load(dir: &Path) -> Result<ModelSet> {
         let manifest = Manifest::read(&dir.join("manifest.json"))?;
         manifest.check_schema()?;
-        let simp = Simp::load(dir, &manifest.simp)?;
+        let calibration = manifest
+            .simp_calibration
+            .as_ref()
+            .map(|c| c.served.clone())
+            .unwrap_or_default();
+        let simp = Simp::load(dir, &manifest.simp, calibration)?;
         let load = |specs: &BTreeMap<String, DecoderSpec>| -> Result<BTreeMap<_, _>> {
             let mut out = BTreeMap::new();
             for m in MotionModel::ALL {
@@ -326,6 +351,14 @@ impl ModelSet {
             decoders,
             paper_decoders,
         })
+    }
+
+    /// The same models with SIMP served under another calibration.
+    pub fn with_simp_calibration(&self, calibration: SimpCalibration) -> ModelSet {
+        ModelSet {
+            simp: self.simp.with_calibration(calibration),
+            ..self.clone()
+        }
     }
 
     /// The served decoder of a motion model.

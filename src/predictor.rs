@@ -9,6 +9,7 @@ use crate::areas::{self, Agent, InsertionArea, MotionModel, N_AREAS, Neighbours}
 use crate::error::{Error, Result};
 use crate::features::{self, SCHEMA_VERSION};
 use crate::models::ModelSet;
+use crate::out_of_distribution::OutOfRange;
 use crate::sampler::{self, AreaSamples, AreaTask, DT, Redraws, StepSummary, Trajectory};
 use crate::simp::SimpOutput;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -71,6 +72,10 @@ impl Predictor {
             prepared.push((p, areas));
         }
         let outs = self.models.simp.predict(&feats, &masks)?;
+        let flagged: Vec<Vec<OutOfRange>> = match &self.models.manifest.training_ranges {
+            Some(r) => feats.iter().map(|x| r.flag(x)).collect(),
+            None => vec![vec![]; feats.len()],
+        };
         let plans: Vec<TargetPlan> = prepared
             .into_iter()
             .zip(outs)
@@ -208,7 +213,8 @@ impl Predictor {
         }
         let mut predictions = Vec::with_capacity(plans.len());
         let mut total = Redraws::default();
-        for ((plan, slot), samples) in plans.iter().zip(described).zip(sampled) {
+        for (((plan, slot), samples), ood) in plans.iter().zip(described).zip(sampled).zip(flagged)
+        {
             let mut areas = slot.into_inner().ok().flatten().ok_or_else(stopped)?;
             let mut redraws = Redraws::default();
             for (p, s) in areas.iter_mut().zip(samples) {
@@ -228,6 +234,7 @@ impl Predictor {
                 lane: plan.lane,
                 areas,
                 redraws,
+                out_of_distribution: ood,
             });
         }
         Ok(PredictResponse {

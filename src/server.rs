@@ -119,6 +119,8 @@ mod metric {
     pub const RESPONSE_BYTES: &str = "scenecast_response_bytes";
     pub const ENCODE: &str = "scenecast_response_encode_seconds";
     pub const MODEL_INFO: &str = "scenecast_model_info";
+    pub const OOD_TARGETS: &str = "scenecast_out_of_distribution_targets_total";
+    pub const OOD_INPUTS: &str = "scenecast_out_of_distribution_inputs_total";
 }
 
 /// The process-wide Prometheus recorder; installed once, shared by every server in the process.
@@ -290,6 +292,12 @@ async fn predict_inner(s: &Arc<AppState>, body: Body) -> Result<Response, Error>
         let _permit = permit;
         let out = predictor.predict(&req).and_then(|resp| {
             for t in &resp.predictions {
+                if !t.out_of_distribution.is_empty() {
+                    metrics::counter!(metric::OOD_TARGETS).increment(1);
+                }
+                for f in &t.out_of_distribution {
+                    metrics::counter!(metric::OOD_INPUTS, "feature" => f.feature.clone()).increment(1);
+                }
                 for a in &t.areas {
                     if let Some(r) = &a.redraws {
                         let m = a.model.clone();

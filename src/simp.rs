@@ -4,20 +4,23 @@
 //! Output layout of the ONNX graph (row per target): `n_areas` weight logits, then per area
 //! `n_components` x (alpha logit, mu_s, mu_t, ln sigma_s, ln sigma_t, pre-tanh rho), all in raw
 //! units (metres, seconds). Weights are a softmax over the areas that exist; the mask is applied
-//! here, exactly as in the training loss.
+//! here, exactly as in the training loss. The manifest's post-hoc calibration
+//! (`simp_calibration`) is applied to every output.
 
 use crate::areas::N_AREAS;
 use crate::error::{Error, Result};
 use crate::features::N_SIMP_FEATURES;
 use crate::gmm::{Gmm2, RAW_PER_COMPONENT};
 use crate::models::{OnnxModel, SimpSpec};
+use crate::simp_calibration::{RawSimp, SimpCalibration};
 use std::path::Path;
 
-/// The loaded SIMP network.
-#[derive(Debug)]
+/// The loaded SIMP network and the calibration it is served with.
+#[derive(Debug, Clone)]
 pub struct Simp {
     model: OnnxModel,
     n_components: usize,
+    calibration: SimpCalibration,
 }
 
 /// SIMP's answer for one target.
@@ -30,8 +33,8 @@ pub struct SimpOutput {
 }
 
 impl Simp {
-    /// Loads the SIMP graph described by `spec`.
-    pub fn load(dir: &Path, spec: &SimpSpec) -> Result<Simp> {
+    /// Loads the SIMP graph described by `spec`, served with `calibration`.
+    pub fn load(dir: &Path, spec: &SimpSpec, calibration: SimpCalibration) -> Result<Simp> {
         if spec.n_areas != N_AREAS {
             return Err(Error::Model(format!(
                 "SIMP has {} areas, this build expects {N_AREAS}",
@@ -48,7 +51,21 @@ impl Simp {
         Ok(Simp {
             model,
             n_components: spec.n_components,
+            calibration,
         })
+    }
+
+    /// The same network served with another calibration (the evaluation's held-out folds).
+    pub fn with_calibration(&self, calibration: SimpCalibration) -> Simp {
+        Simp {
+            calibration,
+            ..self.clone()
+        }
+    }
+
+    /// The calibration this network is served with.
+    pub fn calibration(&self) -> &SimpCalibration {
+        &self.calibration
     }
 
     /// Mixture components per area.
@@ -69,6 +86,16 @@ impl Simp {
         features: &[[f32; N_SIMP_FEATURES]],
         masks: &[[bool; N_AREAS]],
     ) -> Result<Vec<SimpOutput>> {
+        Ok(self
+            .predict_raw(features)?
+            .iter()
+            .zip(masks)
+            .map(|(raw, mask)| self.calibration.apply(raw, mask))
+            .collect())
+    }
+
+    /// SIMP's output before calibration and masking (what a calibration is fitted on).
+    pub fn predict_raw(&self, features: &[[f32; N_SIMP_FEATURES]]) -> Result<Vec<RawSimp>> {
         if features.is_empty() {
             return Ok(vec![]);
         }
@@ -77,18 +104,15 @@ impl Simp {
         let per_area = self.n_components * RAW_PER_COMPONENT;
         Ok(raw
             .chunks_exact(width)
-            .zip(masks)
-            .map(|(row, mask)| {
-                let logits: [f64; N_AREAS] = std::array::from_fn(|a| row[a] as f64);
-                let gmms = (0..N_AREAS)
+            .zip(features)
+            .map(|(row, x)| RawSimp {
+                features: *x,
+                logits: std::array::from_fn(|a| row[a] as f64),
+                gmms: (0..N_AREAS)
                     .map(|a| {
                         Gmm2::from_raw(&row[N_AREAS + a * per_area..N_AREAS + (a + 1) * per_area])
                     })
-                    .collect();
-                SimpOutput {
-                    weights: masked_softmax(&logits, mask),
-                    gmms,
-                }
+                    .collect(),
             })
             .collect())
     }

@@ -19,6 +19,11 @@ fn fixture(dir: &Path) -> std::path::PathBuf {
 }
 
 fn eval(prep: &Path, out: &Path) -> Value {
+    eval_with(prep, out, &common::models_dir()).expect("eval")
+}
+
+/// `scenecast eval` with the models in `models`: the report, or the error it printed.
+fn eval_with(prep: &Path, out: &Path, models: &Path) -> Result<Value, String> {
     let o = Command::new(env!("CARGO_BIN_EXE_scenecast"))
         .args([
             "eval",
@@ -32,18 +37,16 @@ fn eval(prep: &Path, out: &Path) -> Value {
         .arg("--data")
         .arg(prep)
         .arg("--models")
-        .arg(common::models_dir())
+        .arg(models)
         .arg("--out")
         .arg(out)
         .output()
         .expect("run scenecast eval");
-    assert!(
-        o.status.success(),
-        "eval failed: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
+    if !o.status.success() {
+        return Err(String::from_utf8_lossy(&o.stderr).into_owned());
+    }
     let text = std::fs::read_to_string(out.join("report.json")).expect("report.json");
-    serde_json::from_str(&text).expect("report.json parses")
+    Ok(serde_json::from_str(&text).expect("report.json parses"))
 }
 
 fn rmse(cell: &Value, q: &str) -> Option<f64> {
@@ -134,4 +137,93 @@ fn eval_writes_table_one_baselines_and_figures() {
         v
     };
     assert_eq!(strip(r), strip(again));
+}
+
+/// `calibrate` fits one calibration per fold and one on all, `--write` stores them, and `eval`
+/// on the same data then scores every source with the fit that did not see its fold; a source
+/// in no fold is refused by both, rather than evaluated on its own fit.
+#[test]
+fn calibrate_fits_held_out_folds_that_eval_applies() {
+    let dir = tempfile::tempdir().unwrap();
+    let csvs: Vec<_> = ["fa", "fb", "fc"]
+        .iter()
+        .enumerate()
+        .map(|(k, name)| {
+            let base = 12.0 + 2.0 * k as f64;
+            write_fixture(
+                dir.path(),
+                name,
+                &fleet(24, 14.0, |i| base + (i % 3) as f64, 0..110),
+            )
+        })
+        .collect();
+    let prep = dir.path().join("prep");
+    let summary =
+        scenecast::data::prepare::prepare(&csvs, None, &prep, &Default::default()).unwrap();
+    let models = dir.path().join("models");
+    std::fs::create_dir(&models).unwrap();
+    for e in std::fs::read_dir(common::models_dir()).unwrap() {
+        let e = e.unwrap();
+        if e.file_type().unwrap().is_file() {
+            std::fs::copy(e.path(), models.join(e.file_name())).unwrap();
+        }
+    }
+    let calibrate = |folds: &str| {
+        let f = dir.path().join("folds.json");
+        std::fs::write(&f, folds).unwrap();
+        Command::new(env!("CARGO_BIN_EXE_scenecast"))
+            .arg("calibrate")
+            .arg("--data")
+            .arg(&prep)
+            .arg("--models")
+            .arg(&models)
+            .arg("--folds")
+            .arg(&f)
+            .arg("--write")
+            .output()
+            .expect("run scenecast calibrate")
+    };
+
+    let o = calibrate(r#"{"folds": [["fa", "fb"]]}"#);
+    assert!(!o.status.success(), "one fold is no k-fold");
+    let o = calibrate(r#"{"folds": [["fa"], ["fb"]]}"#);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("in no fold"));
+
+    let o = calibrate(r#"{"folds": [["fa"], ["fb"], ["fc"]]}"#);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let table = String::from_utf8_lossy(&o.stdout);
+    assert!(table.contains("| calibrated, held-out folds |"), "{table}");
+    let manifest: Value =
+        serde_json::from_str(&std::fs::read_to_string(models.join("manifest.json")).unwrap())
+            .unwrap();
+    let c = &manifest["simp_calibration"];
+    assert_eq!(
+        c["data_sha256"].as_str(),
+        Some(summary.data_sha256.as_str())
+    );
+    let folds = c["folds"].as_array().unwrap();
+    assert_eq!(folds.len(), 3);
+    assert_eq!(folds[1]["sources"], serde_json::json!(["fb"]));
+    assert_ne!(folds[0]["calibration"], folds[1]["calibration"]);
+    assert_ne!(folds[0]["calibration"], c["served"]);
+
+    let r = eval_with(&prep, &dir.path().join("report"), &models).unwrap();
+    assert!(
+        r["simp_calibration"]
+            .as_str()
+            .unwrap()
+            .starts_with("held out"),
+        "{}",
+        r["simp_calibration"]
+    );
+    // The report sets the calibrated SIMP beside the raw one, on the same frames.
+    assert_eq!(r["simp_uncalibrated"]["rows"], r["simp"]["rows"]);
+
+    // A manifest whose folds leave out a source that the data has: eval refuses.
+    let mut m = manifest.clone();
+    m["simp_calibration"]["folds"].as_array_mut().unwrap().pop();
+    std::fs::write(models.join("manifest.json"), m.to_string()).unwrap();
+    let err = eval_with(&prep, &dir.path().join("report2"), &models).unwrap_err();
+    assert!(err.contains("in none of its folds"), "{err}");
 }

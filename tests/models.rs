@@ -118,3 +118,39 @@ fn no_input_is_normalised_by_a_spread_the_training_data_lacks() {
     }
     assert_eq!(checked, 8, "SIMP and seven decoders");
 }
+
+#[test]
+fn bundled_calibration_is_held_out_by_disjoint_folds() {
+    // The served SIMP calibration comes with one fit per fold, each applied by the evaluation
+    // to its own windows only; the folds are the committed folds file, so no window group is
+    // split and every real window is evaluated held out.
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let set = ModelSet::load(&root.join("models")).unwrap();
+    let Some(c) = &set.manifest.simp_calibration else {
+        assert!(
+            !set.manifest.trained,
+            "trained models ship a SIMP calibration"
+        );
+        return;
+    };
+    let folds =
+        scenecast::eval::calibrate::Folds::read(&root.join("training/folds/us101.json")).unwrap();
+    let ours: Vec<&Vec<String>> = c.folds.iter().map(|f| &f.sources).collect();
+    assert_eq!(ours, folds.folds.iter().collect::<Vec<_>>());
+    assert!(!c.served.is_identity());
+    assert_eq!(
+        set.simp.calibration(),
+        &c.served,
+        "the service applies the served fit"
+    );
+    for f in &c.folds {
+        assert_ne!(f.calibration, c.served, "each fold has its own fit");
+    }
+    // The trained models record their training ranges, for the out-of-distribution flags.
+    let r = set
+        .manifest
+        .training_ranges
+        .as_ref()
+        .expect("training_ranges");
+    r.check().unwrap();
+}

@@ -622,3 +622,149 @@ async fn redraws_are_bounded_and_counted() {
     assert_eq!(keep_area(&r)["redraws"]["exhausted"], 0);
     s.stop().await.unwrap();
 }
+
+/// A copy of the test models whose manifest `edit` changed.
+fn models_with(edit: impl FnOnce(&mut scenecast::models::Manifest)) -> tempfile::TempDir {
+    let dir = tempfile::tempdir().unwrap();
+    for e in std::fs::read_dir(common::models_dir()).unwrap() {
+        let e = e.unwrap();
+        if e.file_type().unwrap().is_file() {
+            std::fs::copy(e.path(), dir.path().join(e.file_name())).unwrap();
+        }
+    }
+    let path = dir.path().join("manifest.json");
+    let mut m: scenecast::models::Manifest =
+        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    edit(&mut m);
+    std::fs::write(&path, serde_json::to_string(&m).unwrap()).unwrap();
+    dir
+}
+
+/// P's speed set to `v` in the standard request.
+fn at_speed(v: f64) -> Value {
+    let mut body = request(json!([1]), 16, 3);
+    for veh in body["scene"]["vehicles"].as_array_mut().unwrap() {
+        if veh["id"] == 1 {
+            veh["speed"] = json!(v);
+        }
+    }
+    body
+}
+
+/// The manifest's SIMP calibration is what the service serves: a copy of the test models with
+/// a calibration that pushes every lane-change logit down by 30 sends every sample to keep,
+/// and one whose linear term reads P's speed moves the weights when only the speed changes.
+#[tokio::test]
+async fn the_manifest_calibration_is_applied_to_every_answer() {
+    use scenecast::features::{N_SIMP_FEATURES, SIMP_FEATURES};
+    use scenecast::simp_calibration::{CalibrationSpec, SimpCalibration};
+    let copy = |cal: SimpCalibration| {
+        models_with(|m| {
+            m.simp_calibration = Some(CalibrationSpec {
+                fitted_on: "test".into(),
+                data_sha256: "none".into(),
+                served: cal,
+                folds: vec![],
+            })
+        })
+    };
+    let weights = |r: &Value| -> Vec<f64> {
+        r["predictions"][0]["areas"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|a| a["weight"].as_f64().unwrap())
+            .collect()
+    };
+
+    let keep_only = copy(SimpCalibration {
+        area_bias: [-30.0, -30.0, -30.0, -30.0, 0.0],
+        ..Default::default()
+    });
+    let s = TestServer::start_with(|a| a.models = keep_only.path().to_path_buf(), true).await;
+    let (status, r) = s.post(&request(json!([1]), 64, 3)).await;
+    assert_eq!(status, 200, "{r}");
+    let w = weights(&r);
+    assert!(w[4] > 1.0 - 1e-9, "{w:?}");
+    assert_eq!(r["predictions"][0]["areas"][4]["n_samples"], 64);
+
+    // Linear term: +2 on area 1's logit per standardised unit of ego_speed (mean 0, std 1).
+    let speed = SIMP_FEATURES.iter().position(|n| n == "ego_speed").unwrap();
+    let mut fw = vec![[0.0; 5]; N_SIMP_FEATURES];
+    fw[speed][0] = 2.0;
+    let linear = copy(SimpCalibration {
+        feature_weights: fw,
+        feature_mean: vec![0.0; N_SIMP_FEATURES],
+        feature_std: vec![1.0; N_SIMP_FEATURES],
+        ..Default::default()
+    });
+    let s = TestServer::start_with(|a| a.models = linear.path().to_path_buf(), true).await;
+    let plain = TestServer::start().await;
+    let odds = |w: &[f64]| w[0] / w[4];
+    for v in [1.0, 2.5] {
+        let (_, cal) = s.post(&at_speed(v)).await;
+        let (_, raw) = plain.post(&at_speed(v)).await;
+        // Area 1 exists here: its odds against keep are the uncalibrated ones times e^(2 v).
+        let gain = (odds(&weights(&cal)) / odds(&weights(&raw))).ln();
+        assert!(
+            (gain - 2.0 * v).abs() < 1e-3,
+            "log odds gain {gain} at {v} m/s"
+        );
+    }
+}
+
+/// A target whose inputs leave the manifest's training ranges is flagged in the response and
+/// counted in /metrics; one inside them is not.
+#[tokio::test]
+async fn inputs_outside_the_training_ranges_are_flagged_and_counted() {
+    use scenecast::features::{N_SIMP_FEATURES, SIMP_FEATURES};
+    use scenecast::out_of_distribution::TrainingRanges;
+    let speed = SIMP_FEATURES.iter().position(|n| n == "ego_speed").unwrap();
+    let dir = models_with(|m| {
+        let mut r = TrainingRanges {
+            names: SIMP_FEATURES.clone(),
+            min: vec![-1e6; N_SIMP_FEATURES],
+            max: vec![1e6; N_SIMP_FEATURES],
+        };
+        (r.min[speed], r.max[speed]) = (5.0, 25.0);
+        m.training_ranges = Some(r);
+    });
+    let s = TestServer::start_with(|a| a.models = dir.path().to_path_buf(), true).await;
+    let (status, inside) = s.post(&at_speed(20.0)).await;
+    assert_eq!(status, 200, "{inside}");
+    assert_eq!(inside["predictions"][0]["out_of_distribution"], json!([]));
+    // The margin is 10 % of the range's width: 27 m/s passes, 35 m/s does not.
+    let (_, edge) = s.post(&at_speed(27.0)).await;
+    assert_eq!(edge["predictions"][0]["out_of_distribution"], json!([]));
+    let (_, fast) = s.post(&at_speed(35.0)).await;
+    assert_eq!(
+        fast["predictions"][0]["out_of_distribution"],
+        json!([{"feature": "ego_speed", "value": 35.0, "training_range": [5.0, 25.0]}])
+    );
+    let text = s
+        .client
+        .get(format!("{}/metrics", s.base))
+        .send()
+        .await
+        .unwrap()
+        .text()
+        .await
+        .unwrap();
+    let value = |name: &str| -> f64 {
+        text.lines()
+            .find(|l| l.starts_with(name))
+            .and_then(|l| l.rsplit(' ').next())
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(0.0)
+    };
+    // Other tests in this binary share the process-wide recorder, but only this one flags.
+    assert_eq!(
+        value("scenecast_out_of_distribution_targets_total"),
+        1.0,
+        "{text}"
+    );
+    assert_eq!(
+        value("scenecast_out_of_distribution_inputs_total{feature=\"ego_speed\"}"),
+        1.0
+    );
+}

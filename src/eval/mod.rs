@@ -19,6 +19,7 @@
 //! table of w_a and the TTLC error against the time before the crossing.
 
 pub mod baselines;
+pub mod calibrate;
 pub mod metrics;
 pub mod plots;
 pub mod report;
@@ -34,6 +35,7 @@ use crate::models::ModelSet;
 use crate::predictor::Predictor;
 use crate::sampler::{self, AreaSamples, AreaTask, DT, SamplerOptions};
 use crate::simp::SimpOutput;
+use crate::simp_calibration::{RawSimp, SimpCalibration};
 use baselines::{Baseline, Crossing, Start};
 use metrics::{BinnedError, Calibration, SquaredError};
 use rayon::prelude::*;
@@ -423,7 +425,24 @@ pub struct SimpMetrics {
     pub truth_passes_final_check: [u64; N_AREAS],
     /// The epsilon of that check (1/m).
     pub final_density_epsilon: f64,
+    /// Lane-change rows at most [`LATE_S`] before the crossing.
+    pub late_rows: u64,
+    /// Of those, rows whose largest weight is the true area.
+    pub late_top_hits: u64,
+    /// Of those, rows whose true area gets samples (weight >= the sampler's `min_weight`).
+    pub late_true_sampled: u64,
+    /// The `min_weight` of that count.
+    pub min_weight: f64,
+    /// TTLC error of lane-change rows at most [`TTLC_RMSE_S`] before the crossing.
+    pub ttlc_recent: SquaredError,
 }
+
+/// How close to the crossing a lane-change row counts as late (s): by then the top area should
+/// be right and the true area sampled.
+pub const LATE_S: f64 = 1.5;
+
+/// Lane-change rows at most this long before the crossing enter the TTLC RMSE (s).
+pub const TTLC_RMSE_S: f64 = 3.0;
 
 /// One drawn scene for the Fig. 3-like plots.
 #[derive(Debug, Clone)]
@@ -506,6 +525,10 @@ pub struct Report {
     pub verdicts: BTreeMap<String, Verdict>,
     /// Upper module.
     pub simp: SimpMetrics,
+    /// Which SIMP calibration the frames were evaluated with.
+    pub simp_calibration: String,
+    /// The upper module without its calibration, on the same frames.
+    pub simp_uncalibrated: SimpMetrics,
     /// Wall time of the run (s).
     pub seconds: f64,
     /// Scenes to draw (not in the JSON).
@@ -619,6 +642,8 @@ type EventLabels = (Vec<SimpRow>, Vec<(usize, Case)>);
 
 /// A SIMP row for the upper-module metrics.
 struct SimpRow {
+    /// Stem of the row's source file.
+    source: String,
     features: [f32; N_SIMP_FEATURES],
     mask: [bool; N_AREAS],
     area: usize,
@@ -658,9 +683,30 @@ fn future(traffic: &Traffic, a: &Agent, f: i64, n: usize) -> Option<Vec<[f64; 3]
         .collect()
 }
 
-/// Runs the evaluation of the prepared data in `prepared` with `models`.
-pub fn evaluate(prepared: &Path, models: Arc<ModelSet>, opts: &EvalOptions) -> Result<Report> {
-    let started = Instant::now();
+/// The prepared data, labelled: one SIMP row per frame of every selected event, and the
+/// prediction cases (shared by the evaluation and the calibration fit).
+pub(crate) struct LabelledData {
+    summary: PreparedSummary,
+    event_counts: BTreeMap<String, u64>,
+    simp_rows: Vec<SimpRow>,
+    cases: Vec<Case>,
+    /// Per case: the index of its frame's SIMP row, and of its event.
+    case_row: Vec<usize>,
+    case_event: Vec<usize>,
+}
+
+/// The stem of a source path (`dir/USA_US101-3_1_T-1.csv` -> `USA_US101-3_1_T-1`), which names
+/// a window in a calibration's folds.
+pub fn source_stem(path: &str) -> String {
+    Path::new(path)
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| path.to_string())
+}
+
+/// Reads `prepared` (re-reading and checking its sources), labels every frame of the events
+/// in `split` and finds the prediction cases.
+pub(crate) fn label_prepared(prepared: &Path, split: SplitFilter) -> Result<LabelledData> {
     let summary_path = prepared.join("summary.json");
     let text = std::fs::read_to_string(&summary_path).map_err(|e| io_err(&summary_path, e))?;
     let summary: PreparedSummary = serde_json::from_str(&text)
@@ -675,18 +721,6 @@ pub fn evaluate(prepared: &Path, models: Arc<ModelSet>, opts: &EvalOptions) -> R
             ),
         ));
     }
-    let trained_sha = models
-        .manifest
-        .extra
-        .get("training")
-        .and_then(|t| t.pointer("/data/sha256"))
-        .and_then(|v| v.as_str())
-        .map(str::to_string);
-    let trained_on_this_data = trained_sha.as_deref() == Some(summary.data_sha256.as_str());
-    if opts.split == SplitFilter::Train && !trained_on_this_data {
-        tracing::warn!("evaluating a train split the models were not trained on");
-    }
-
     // Every source, re-read and smoothed as `prepare` did, checked against its hash.
     let mut traffics: BTreeMap<String, Traffic> = BTreeMap::new();
     for s in &summary.sources {
@@ -706,7 +740,7 @@ pub fn evaluate(prepared: &Path, models: Arc<ModelSet>, opts: &EvalOptions) -> R
     let selected: Vec<(&EventRef, Event)> = summary
         .events
         .iter()
-        .filter(|e| match opts.split {
+        .filter(|e| match split {
             SplitFilter::Test => e.split == "test",
             SplitFilter::Train => e.split == "train",
             SplitFilter::All => true,
@@ -754,6 +788,7 @@ pub fn evaluate(prepared: &Path, models: Arc<ModelSet>, opts: &EvalOptions) -> R
                     continue;
                 };
                 rows.push(SimpRow {
+                    source: source_stem(&e.source),
                     features: features::simp_features(&lab.scene.road, &lab.pred, &lab.neighbours),
                     mask: std::array::from_fn(|a| lab.areas[a].exists),
                     area: lab.area.index(),
@@ -817,18 +852,59 @@ pub fn evaluate(prepared: &Path, models: Arc<ModelSet>, opts: &EvalOptions) -> R
         cases = cases.len(),
         "labelled"
     );
+    Ok(LabelledData {
+        summary,
+        event_counts,
+        simp_rows,
+        cases,
+        case_row,
+        case_event,
+    })
+}
+
+/// Runs the evaluation of the prepared data in `prepared` with `models`.
+pub fn evaluate(prepared: &Path, models: Arc<ModelSet>, opts: &EvalOptions) -> Result<Report> {
+    let started = Instant::now();
+    let LabelledData {
+        summary,
+        event_counts,
+        simp_rows,
+        cases,
+        case_row,
+        case_event,
+    } = label_prepared(prepared, opts.split)?;
+    let trained_sha = models
+        .manifest
+        .extra
+        .get("training")
+        .and_then(|t| t.pointer("/data/sha256"))
+        .and_then(|v| v.as_str())
+        .map(str::to_string);
+    let trained_on_this_data = trained_sha.as_deref() == Some(summary.data_sha256.as_str());
+    if opts.split == SplitFilter::Train && !trained_on_this_data {
+        tracing::warn!("evaluating a train split the models were not trained on");
+    }
 
     // SIMP once over every frame; the cases read their frame's output.
     let feats: Vec<[f32; N_SIMP_FEATURES]> = simp_rows.iter().map(|r| r.features).collect();
     let masks: Vec<[bool; N_AREAS]> = simp_rows.iter().map(|r| r.mask).collect();
-    let simp_out = predict_chunked(&models, &feats, &masks)?;
+    let calibration = CalibrationUse::new(&models, &summary, &simp_rows)?;
+    let raw = predict_raw_chunked(&models, &feats)?;
+    let simp_out: Vec<SimpOutput> = raw
+        .iter()
+        .zip(&masks)
+        .zip(&calibration.row_fold)
+        .map(|((raw, mask), &fold)| calibration.of(fold).apply(raw, mask))
+        .collect();
+    let uncalibrated: Vec<SimpOutput> = raw
+        .iter()
+        .zip(&masks)
+        .map(|(raw, mask)| SimpCalibration::default().apply(raw, mask))
+        .collect();
+    let simp_uncalibrated = simp_metrics(&simp_rows, &uncalibrated, None, &opts.sampler);
+    drop(uncalibrated);
     let prior = training_prior(&models);
-    let simp = simp_metrics(
-        &simp_rows,
-        &simp_out,
-        prior.as_ref(),
-        opts.sampler.final_density_epsilon,
-    );
+    let simp = simp_metrics(&simp_rows, &simp_out, prior.as_ref(), &opts.sampler);
 
     // One sampling task per (case, row): the case's served row and its ablations, where the
     // model directory has their decoders.
@@ -945,9 +1021,10 @@ pub fn evaluate(prepared: &Path, models: Arc<ModelSet>, opts: &EvalOptions) -> R
             )
         })
         .collect();
-    let predictor = Predictor::new(models.clone(), 2)?;
-    let served = served_scores(&predictor, &cases, opts)?;
-    let scenes = scene_plots(&predictor, &cases, &case_event, opts)?;
+    let case_fold: Vec<Option<usize>> = case_row.iter().map(|&r| calibration.row_fold[r]).collect();
+    let predictors = Predictors::new(&models, &calibration)?;
+    let served = served_scores(&predictors, &cases, &case_fold, opts)?;
+    let scenes = scene_plots(&predictors, &cases, &case_event, &case_fold, opts)?;
     Ok(Report {
         verdicts,
         title: opts.title.clone(),
@@ -967,27 +1044,113 @@ pub fn evaluate(prepared: &Path, models: Arc<ModelSet>, opts: &EvalOptions) -> R
         baselines: baselines_out,
         served,
         simp,
+        simp_calibration: calibration.description,
+        simp_uncalibrated,
         seconds: started.elapsed().as_secs_f64(),
         scenes,
     })
 }
 
-/// SIMP over many rows, in batches.
-fn predict_chunked(
+/// SIMP's raw output over many rows, in batches.
+fn predict_raw_chunked(
     models: &ModelSet,
     feats: &[[f32; N_SIMP_FEATURES]],
-    masks: &[[bool; N_AREAS]],
-) -> Result<Vec<SimpOutput>> {
-    let chunks: Vec<Result<Vec<SimpOutput>>> = feats
+) -> Result<Vec<RawSimp>> {
+    let chunks: Vec<Result<Vec<RawSimp>>> = feats
         .par_chunks(2048)
-        .zip(masks.par_chunks(2048))
-        .map(|(f, m)| models.simp.predict(f, m))
+        .map(|f| models.simp.predict_raw(f))
         .collect();
     let mut out = Vec::with_capacity(feats.len());
     for c in chunks {
         out.extend(c?);
     }
     Ok(out)
+}
+
+/// Which SIMP calibration each frame is evaluated with. On the data a calibration was fitted
+/// on, each frame gets the calibration fitted without its fold (held out); on any other data,
+/// the served calibration, as a user would get it.
+struct CalibrationUse {
+    served: SimpCalibration,
+    folds: Vec<SimpCalibration>,
+    /// Per SIMP row: its fold, or `None` for the served calibration.
+    row_fold: Vec<Option<usize>>,
+    /// For the report.
+    description: String,
+}
+
+impl CalibrationUse {
+    fn new(models: &ModelSet, summary: &PreparedSummary, rows: &[SimpRow]) -> Result<Self> {
+        let served = models.simp.calibration().clone();
+        let Some(spec) = &models.manifest.simp_calibration else {
+            return Ok(CalibrationUse {
+                served,
+                folds: vec![],
+                row_fold: vec![None; rows.len()],
+                description: "none (the models carry no SIMP calibration)".into(),
+            });
+        };
+        if spec.data_sha256 != summary.data_sha256 {
+            return Ok(CalibrationUse {
+                served,
+                folds: vec![],
+                row_fold: vec![None; rows.len()],
+                description: format!(
+                    "the served one, fitted on other data ({}); none of it was fitted here",
+                    spec.fitted_on
+                ),
+            });
+        }
+        let mut row_fold = Vec::with_capacity(rows.len());
+        for r in rows {
+            let (k, _) = spec.held_out(&r.source).ok_or_else(|| {
+                bad_data(
+                    &r.source,
+                    "the SIMP calibration was fitted on this data, but this source is in none of \
+                     its folds: it cannot be evaluated held out"
+                        .into(),
+                )
+            })?;
+            row_fold.push(Some(k));
+        }
+        Ok(CalibrationUse {
+            served,
+            folds: spec.folds.iter().map(|f| f.calibration.clone()).collect(),
+            row_fold,
+            description: format!(
+                "held out: each window with the calibration fitted on the other {} folds ({})",
+                spec.folds.len().saturating_sub(1),
+                spec.fitted_on
+            ),
+        })
+    }
+
+    fn of(&self, fold: Option<usize>) -> &SimpCalibration {
+        fold.map(|k| &self.folds[k]).unwrap_or(&self.served)
+    }
+}
+
+/// The whole service under each calibration the evaluation applies.
+struct Predictors {
+    served: Predictor,
+    folds: Vec<Predictor>,
+}
+
+impl Predictors {
+    fn new(models: &Arc<ModelSet>, calibration: &CalibrationUse) -> Result<Self> {
+        Ok(Predictors {
+            served: Predictor::new(models.clone(), 2)?,
+            folds: calibration
+                .folds
+                .iter()
+                .map(|c| Predictor::new(Arc::new(models.with_simp_calibration(c.clone())), 2))
+                .collect::<Result<_>>()?,
+        })
+    }
+
+    fn of(&self, fold: Option<usize>) -> &Predictor {
+        fold.map(|k| &self.folds[k]).unwrap_or(&self.served)
+    }
 }
 
 /// Area frequencies of the training split the models were trained on, from their manifest.
@@ -1021,7 +1184,7 @@ fn simp_metrics(
     rows: &[SimpRow],
     outs: &[SimpOutput],
     prior: Option<&[f64; N_AREAS]>,
-    epsilon: f64,
+    sampler: &SamplerOptions,
 ) -> SimpMetrics {
     let n = rows.len().max(1) as f64;
     let keep = Area::Keep.index();
@@ -1039,7 +1202,12 @@ fn simp_metrics(
         ece: 0.0,
         ttlc_error: BinnedError::new(vec![0.0, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0, 5.0, 6.0]),
         truth_passes_final_check: [0; N_AREAS],
-        final_density_epsilon: epsilon,
+        final_density_epsilon: sampler.final_density_epsilon,
+        late_rows: 0,
+        late_top_hits: 0,
+        late_true_sampled: 0,
+        min_weight: sampler.min_weight,
+        ttlc_recent: SquaredError::default(),
     };
     let one_keep: [f64; N_AREAS] = std::array::from_fn(|a| (a == keep) as u8 as f64);
     for (r, o) in rows.iter().zip(outs) {
@@ -1061,10 +1229,19 @@ fn simp_metrics(
             m.calibration.add(o.weights[a], a == r.area);
         }
         let truth_density = o.gmms[r.area].conditional_s_given_t(r.y_t).density(r.y_s);
-        m.truth_passes_final_check[r.area] += (truth_density >= epsilon) as u64;
+        m.truth_passes_final_check[r.area] +=
+            (truth_density >= sampler.final_density_epsilon) as u64;
         if r.lane_change {
             let t = o.gmms[r.area].marginal_t().mean();
             m.ttlc_error.add(r.y_t, t - r.y_t);
+            if r.y_t <= TTLC_RMSE_S + 1e-9 {
+                m.ttlc_recent.add(t - r.y_t);
+            }
+            if r.y_t <= LATE_S + 1e-9 {
+                m.late_rows += 1;
+                m.late_top_hits += (best == r.area) as u64;
+                m.late_true_sampled += (o.weights[r.area] >= sampler.min_weight) as u64;
+            }
         }
     }
     m.ece = m.calibration.ece();
@@ -1161,8 +1338,9 @@ fn score_baseline(c: &Case, b: Baseline) -> BaselineCell {
 /// N_s split by SIMP's weights, full-horizon roll-outs), scored against the truth, beside
 /// constant velocity and constant acceleration on the same cases.
 fn served_scores(
-    predictor: &Predictor,
+    predictors: &Predictors,
     cases: &[Case],
+    case_fold: &[Option<usize>],
     opts: &EvalOptions,
 ) -> Result<BTreeMap<String, Vec<Option<ServedCell>>>> {
     let mut cells: BTreeMap<(Row, usize), ServedCell> = BTreeMap::new();
@@ -1182,7 +1360,7 @@ fn served_scores(
                 decimals: None,
             },
         };
-        let resp = predictor.predict(&req)?;
+        let resp = predictors.of(case_fold[i]).predict(&req)?;
         let mut cell = ServedCell {
             cases: 1,
             ..Default::default()
@@ -1250,9 +1428,10 @@ fn served_scores(
 /// Fig. 3-like scenes: the served prediction (every area, the served sampler) at 4, 3, 2 and
 /// 1 s before the crossing of a few held-out lane changes, with the truth.
 fn scene_plots(
-    predictor: &Predictor,
+    predictors: &Predictors,
     cases: &[Case],
     case_event: &[usize],
+    case_fold: &[Option<usize>],
     opts: &EvalOptions,
 ) -> Result<Vec<(String, Vec<ScenePlot>)>> {
     // Events with a 4 s case and a real reference, alternating yield and pass.
@@ -1281,15 +1460,11 @@ fn scene_plots(
         let ev = case_event[i];
         let mut panels = Vec::new();
         for hi in [0usize, 1, 2, 4] {
-            let Some(c) = cases
-                .iter()
-                .zip(case_event)
-                .find(|(c, e)| **e == ev && c.horizon == hi)
-                .map(|(c, _)| c)
+            let Some(j) = (0..cases.len()).find(|&j| case_event[j] == ev && cases[j].horizon == hi)
             else {
                 continue;
             };
-            panels.push(scene_plot(predictor, c, opts)?);
+            panels.push(scene_plot(predictors.of(case_fold[j]), &cases[j], opts)?);
         }
         let c = &cases[i];
         out.push((

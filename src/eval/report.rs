@@ -1,6 +1,6 @@
 //! The evaluation report: `report.md` for people, `report.json` for machines, SVG figures.
 
-use super::{HORIZONS, Report, Row, plots, row_key};
+use super::{HORIZONS, LATE_S, Report, Row, TTLC_RMSE_S, plots, row_key};
 use crate::areas::{Area, N_AREAS};
 use crate::error::{Error, Result};
 use crate::eval::baselines::Baseline;
@@ -329,7 +329,8 @@ pub fn markdown(r: &Report, scene_files: &[(String, String)]) -> String {
     let _ = writeln!(s, "## Upper module (SIMP) on every frame of these events\n");
     let _ = writeln!(
         s,
-        "{} frames (per true area 1..5: {}).\n",
+        "SIMP calibration: {}.\n\n{} frames (per true area 1..5: {}).\n",
+        r.simp_calibration,
         m.rows,
         m.rows_per_area
             .iter()
@@ -342,6 +343,17 @@ pub fn markdown(r: &Report, scene_files: &[(String, String)]) -> String {
         "| predictor | area accuracy | Brier score |\n|---|---|---|"
     );
     let _ = writeln!(s, "| SIMP | {:.3} | {:.3} |", m.accuracy, m.brier);
+    let u = &r.simp_uncalibrated;
+    let _ = writeln!(
+        s,
+        "| SIMP without its calibration (ECE {:.3}; last 1.5 s: top area right {}, true area \
+         sampled {}) | {:.3} | {:.3} |",
+        u.ece,
+        f3((u.late_rows > 0).then(|| u.late_top_hits as f64 / u.late_rows as f64)),
+        f3((u.late_rows > 0).then(|| u.late_true_sampled as f64 / u.late_rows as f64)),
+        u.accuracy,
+        u.brier
+    );
     let _ = writeln!(
         s,
         "| always keep | {:.3} | {:.3} |",
@@ -354,6 +366,19 @@ pub fn markdown(r: &Report, scene_files: &[(String, String)]) -> String {
         );
     }
     s.push('\n');
+    let share = |k: u64| f3((m.late_rows > 0).then(|| k as f64 / m.late_rows as f64));
+    let _ = writeln!(
+        s,
+        "Lane-change frames at most {LATE_S} s before the crossing ({} frames): top area right \
+         {}, true area sampled (weight >= {}) {}. TTLC RMSE of lane-change frames at most \
+         {TTLC_RMSE_S} s before the crossing: {} s ({} frames).\n",
+        m.late_rows,
+        share(m.late_top_hits),
+        m.min_weight,
+        share(m.late_true_sampled),
+        f2(m.ttlc_recent.rmse()),
+        m.ttlc_recent.n
+    );
     let _ = writeln!(
         s,
         "Confusion (rows: true area, columns: SIMP's most likely area):\n"

@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from . import data
+from .ranges import feature_ranges
 from .models import N_AREAS, RAW, Cvae, DecoderExport, Simp, SimpExport, cvae_loss, simp_loss
 
 LATENT = 3
@@ -282,6 +283,7 @@ def main():
         "decoders": decoders,
         "paper_decoders": paper_decoders,
         "golden": {name: f"golden/{name}.json" for name in gold},
+        "training_ranges": feature_ranges(data.simp(args.data, "train")["features"], summary["feature_names"]),
         "training": {
             "data": {"sha256": summary["data_sha256"], "sources": summary["sources"], "simp_rows": summary["simp_rows"],
                      "cvae_rows": summary["cvae_rows"], "split": summary["split"]},
