@@ -64,6 +64,17 @@ enum Command {
         #[arg(long, value_enum, default_value_t = scenecast::data::events::Inputs::Causal)]
         simp_inputs: scenecast::data::events::Inputs,
     },
+    /// highD recordings -> NGSIM-format files, one per driving direction, with their road files
+    /// (`<out>/<XX>_dir<1|2>.csv` and `.road.json`), for `prepare` and `stats`.
+    Highd {
+        /// Recording prefixes, e.g. `highD/data/01` for `01_tracks.csv`, `01_tracksMeta.csv`
+        /// and `01_recordingMeta.csv`.
+        #[arg(required = true)]
+        recordings: Vec<PathBuf>,
+        /// Output directory (keep it out of any repository: highD is non-commercial).
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Traffic statistics of NGSIM-format files (calibration of simulated against real traffic).
     Stats {
         /// Trajectory files, each with `<name>.road.json` beside it.
@@ -220,6 +231,14 @@ fn main() -> anyhow::Result<()> {
                 s.cvae_rows,
                 out.display()
             );
+            Ok(())
+        }
+        Command::Highd { recordings, out } => {
+            for r in &recordings {
+                for f in scenecast::data::highd::convert(r, &out)? {
+                    eprintln!("wrote {}", f.display());
+                }
+            }
             Ok(())
         }
         Command::Stats { inputs } => {

@@ -238,3 +238,144 @@ fn split_keeps_every_vehicle_on_one_side() {
         assert_eq!(*by_id.entry(e.vehicle).or_insert(e.split), e.split);
     }
 }
+
+/// A highD recording written here in highD's own format (25 Hz, image axes, both driving
+/// directions): `scenecast highd` maps it back to our frame within interpolation error, lanes
+/// from the median side, and `prepare` finds its two lane changes.
+#[test]
+fn highd_reader_round_trips_a_generated_recording() {
+    let dir = tempfile::tempdir().unwrap();
+    let (upper, lower) = ([4.0, 7.75, 11.5, 15.25], [20.0, 23.75, 27.5, 31.25]);
+    let centre = |lane: f64| (lane - 0.5) * 3.75;
+    // (id, direction, start front m, speed m/s, from lane, to lane): our frame, driver's view.
+    let vehicles = [
+        (1u64, 2u8, 60.0, 30.0, 1.0, 1.0),
+        (2, 2, 20.0, 28.0, 2.0, 1.0),
+        (3, 2, 80.0, 25.0, 3.0, 3.0),
+        (4, 1, 50.0, 25.0, 2.0, 2.0),
+        (5, 1, 10.0, 27.0, 3.0, 2.0),
+    ];
+    let (length, width) = (4.5, 1.8);
+    // Lateral position at t: a cosine move over 4 s centred on 6 s.
+    let lateral = |from: f64, to: f64, t: f64| {
+        let u = ((t - 4.0) / 4.0).clamp(0.0, 1.0);
+        centre(from) + (centre(to) - centre(from)) * 0.5 * (1.0 - (std::f64::consts::PI * u).cos())
+    };
+    let lateral_speed = |from: f64, to: f64, t: f64| {
+        let u = (t - 4.0) / 4.0;
+        if (0.0..=1.0).contains(&u) {
+            (centre(to) - centre(from))
+                * 0.5
+                * std::f64::consts::PI
+                * (std::f64::consts::PI * u).sin()
+                / 4.0
+        } else {
+            0.0
+        }
+    };
+    let x_image_end = 400.0;
+    let mut tracks = String::from(
+        "frame,id,x,y,width,height,xVelocity,yVelocity,xAcceleration,yAcceleration,frontSightDistance,backSightDistance,dhw,thw,ttc,precedingXVelocity,precedingId,followingId,leftPrecedingId,leftAlongsideId,leftFollowingId,rightPrecedingId,rightAlongsideId,rightFollowingId,laneId\n",
+    );
+    let mut meta = String::from(
+        "id,width,height,initialFrame,finalFrame,numFrames,class,drivingDirection,traveledDistance,minXVelocity,maxXVelocity,meanXVelocity,minDHW,minTHW,minTTC,numLaneChanges\n",
+    );
+    for &(id, d, y0, v, from, to) in &vehicles {
+        meta += &format!(
+            "{id},{length},{width},1,300,300,{},{d},{},{v},{v},{v},-1,-1,-1,{}\n",
+            if id == 3 { "Truck" } else { "Car" },
+            v * 12.0,
+            (from != to) as u8
+        );
+        for f in 1..=300 {
+            let t = (f - 1) as f64 / 25.0;
+            let (front, lat, vlat) = (y0 + v * t, lateral(from, to, t), lateral_speed(from, to, t));
+            // Image axes: y grows downwards; direction 2 drives towards +x below the median,
+            // direction 1 towards -x above it (its left, the median side, is +y).
+            let (x, y, vx, vy) = match d {
+                2 => (front - length, lower[0] + lat - width / 2.0, v, vlat),
+                _ => (x_image_end - front, upper[3] - lat - width / 2.0, -v, -vlat),
+            };
+            tracks += &format!(
+                "{f},{id},{x:.3},{y:.3},{length},{width},{vx:.3},{vy:.3},0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,{}\n",
+                if d == 2 { 5 } else { 2 }
+            );
+        }
+    }
+    let rec = format!(
+        "id,frameRate,locationId,speedLimit,month,weekDay,startTime,duration,totalDrivenDistance,totalDrivenTime,numVehicles,numCars,numTrucks,upperLaneMarkings,lowerLaneMarkings\n\
+         7,25,2,-1,09.2017,Tue,08:38,12.0,1000,60,5,4,1,{},{}\n",
+        upper.map(|m| m.to_string()).join(";"),
+        lower.map(|m| m.to_string()).join(";")
+    );
+    let raw = dir.path().join("raw");
+    std::fs::create_dir(&raw).unwrap();
+    std::fs::write(raw.join("07_tracks.csv"), tracks).unwrap();
+    std::fs::write(raw.join("07_tracksMeta.csv"), meta).unwrap();
+    std::fs::write(raw.join("07_recordingMeta.csv"), rec).unwrap();
+
+    let out = dir.path().join("ngsim");
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_scenecast"))
+        .arg("highd")
+        .arg(raw.join("07"))
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let files = [out.join("07_dir1.csv"), out.join("07_dir2.csv")];
+    for f in &files {
+        let road = scenecast::data::road::read(&scenecast::data::road::beside(f)).unwrap();
+        for (m, want) in road.markings().iter().zip([0.0, 3.75, 7.5, 11.25]) {
+            assert!(
+                (m - want).abs() < 1e-9,
+                "{}: {:?}",
+                f.display(),
+                road.markings()
+            );
+        }
+    }
+    for (file, d) in files.iter().zip([1u8, 2]) {
+        let read = scenecast::data::ngsim::read(file).unwrap();
+        let mine: Vec<_> = vehicles.iter().filter(|v| v.1 == d).collect();
+        assert_eq!(read.len(), mine.len(), "{}", file.display());
+        for (t, &&(id, _, y0, v, from, to)) in read.iter().zip(&mine) {
+            assert_eq!(t.vehicle, id);
+            // 12 s at 10 Hz: frames 0..=119.
+            assert_eq!((t.rows[0].frame, t.rows.len()), (0, 120));
+            // Direction 1's longitudinal origin is the recording's far end: positions agree up
+            // to one constant, which the first row fixes.
+            let offset = t.rows[0].y - y0;
+            assert!(
+                d == 1 || offset.abs() < 0.01,
+                "direction 2 keeps its origin"
+            );
+            for r in &t.rows {
+                let time = r.frame as f64 * 0.1;
+                assert!(
+                    (r.y - offset - (y0 + v * time)).abs() < 0.01,
+                    "{id} y at {time}"
+                );
+                assert!(
+                    (r.x - lateral(from, to, time)).abs() < 0.01,
+                    "{id} x at {time}: {}",
+                    r.x
+                );
+                assert!((r.speed - v).abs() < 0.01);
+                assert_eq!(r.class, if id == 3 { 3 } else { 2 });
+                assert!((r.length - length).abs() < 0.01 && (r.width - width).abs() < 0.01);
+            }
+            let lanes = (t.rows[0].lane, t.rows[t.rows.len() - 1].lane);
+            assert_eq!(lanes, (from as i64, to as i64), "vehicle {id}");
+        }
+    }
+    let s = prepare(
+        &files,
+        None,
+        &dir.path().join("prep"),
+        &PrepareOptions::default(),
+    )
+    .unwrap();
+    let lc: usize = s.sources.iter().map(|x| x.lane_changes).sum();
+    assert_eq!(lc, 2);
+}
