@@ -154,3 +154,88 @@ fn bundled_calibration_is_held_out_by_disjoint_folds() {
         .expect("training_ranges");
     r.check().unwrap();
 }
+
+/// SIMP's answer (weights and mean TTLC per area) for P in the middle of three lanes of width
+/// `w`, every vehicle at about `v`.
+fn weights_and_ttlc(
+    p: &scenecast::predictor::Predictor,
+    w: f64,
+    v: f64,
+) -> (Vec<f64>, Vec<Option<f64>>) {
+    let c = |lane: f64| (lane - 0.5) * w;
+    let body = serde_json::json!({
+        "scene": {"road": {"lane_markings": [0.0, w, 2.0 * w, 3.0 * w]}, "vehicles": [
+            {"id": 1, "x": c(2.0), "y": 100.0, "speed": v},
+            {"id": 2, "x": c(1.0), "y": 92.0, "speed": v + 1.0},
+            {"id": 3, "x": c(1.0), "y": 125.0, "speed": v},
+            {"id": 4, "x": c(2.0), "y": 130.0, "speed": v},
+            {"id": 5, "x": c(3.0), "y": 85.0, "speed": v - 1.0},
+            {"id": 6, "x": c(3.0), "y": 118.0, "speed": v}]},
+        "targets": [1], "samples": 4, "horizon": 1.0, "seed": 1,
+        "output": {"samples_per_area": 0}
+    });
+    let req = scenecast::api::PredictRequest::from_json(body.to_string().as_bytes())
+        .unwrap()
+        .validate(&Default::default())
+        .unwrap();
+    let r = p.predict(&req).unwrap();
+    let areas = &r.predictions[0].areas;
+    (
+        areas.iter().map(|a| a.weight).collect(),
+        areas
+            .iter()
+            .map(|a| a.ttlc.as_ref().map(|t| t.mean))
+            .collect(),
+    )
+}
+
+#[test]
+fn weights_and_ttlc_move_smoothly_over_lane_widths_and_speeds() {
+    // Real roads have lanes of 3.2-4.0 m and free-flow speeds to 35 m/s; the bundled models saw
+    // 3.66 m lanes and speeds to 22 m/s. No single input may throw SIMP to 0 or 1 (the lane
+    // width once did), nor make its answer jump between neighbouring inputs.
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models");
+    let set = std::sync::Arc::new(ModelSet::load(&dir).unwrap());
+    if !set.manifest.trained {
+        return;
+    }
+    let p = scenecast::predictor::Predictor::new(set, 1).unwrap();
+    let widths: Vec<f64> = (0..=8).map(|i| 3.2 + 0.1 * i as f64).collect();
+    let speeds: Vec<f64> = (5..=35).map(f64::from).collect();
+    for (name, sweep) in [
+        (
+            "lane width",
+            widths.iter().map(|&w| (w, 15.0)).collect::<Vec<_>>(),
+        ),
+        ("speed", speeds.iter().map(|&v| (3.66, v)).collect()),
+    ] {
+        let answers: Vec<_> = sweep
+            .iter()
+            .map(|&(w, v)| weights_and_ttlc(&p, w, v))
+            .collect();
+        for ((w, t), &(lw, v)) in answers.iter().zip(&sweep) {
+            for a in 0..5 {
+                assert!(
+                    (1e-4..=1.0 - 1e-4).contains(&w[a]),
+                    "{name}: area {} saturates at {} (width {lw}, speed {v})",
+                    a + 1,
+                    w[a]
+                );
+                assert!(t[a].is_some_and(|t| t.is_finite() && t > 0.0));
+            }
+        }
+        for (pair, step) in answers.windows(2).zip(sweep.windows(2)) {
+            for a in 0..5 {
+                let dw = (pair[1].0[a] - pair[0].0[a]).abs();
+                let dt = (pair[1].1[a].unwrap() - pair[0].1[a].unwrap()).abs();
+                assert!(
+                    dw <= 0.1 && dt <= 0.3,
+                    "{name}: area {} jumps by {dw:.3} in weight, {dt:.2} s in TTLC from {:?} to {:?}",
+                    a + 1,
+                    step[0],
+                    step[1]
+                );
+            }
+        }
+    }
+}
