@@ -62,15 +62,16 @@ def batches(n, size, rng):
         yield idx[i:i + size]
 
 
-def fit(name, step_fn, eval_fn, params, n_train, args, rng, max_epochs, weight_decay=0.0):
-    """Adam with early stopping on the validation loss; returns the best state and history."""
+def fit(name, step_fn, eval_fn, params, n_train, args, rng, max_epochs, weight_decay=0.0, batch_fn=None):
+    """Adam with early stopping on the validation loss; returns the best state and history.
+    `batch_fn(rng)` yields the batches of an epoch (default: a permutation of the fit rows)."""
     opt = torch.optim.AdamW(params(), lr=args.lr, weight_decay=weight_decay)
     best, best_state, bad, history = math.inf, None, 0, []
     steps = 0
     for epoch in range(1, max_epochs + 1):
         t0 = time.time()
         total, count = 0.0, 0
-        for b in batches(n_train, args.batch, rng):
+        for b in (batch_fn(rng) if batch_fn else batches(n_train, args.batch, rng)):
             opt.zero_grad()
             loss = step_fn(b)
             loss.backward()
@@ -136,16 +137,35 @@ def train_simp(root, args, rng):
     w2 = float(max(abs(nll0.mean()), 0.1) / max(ce0.mean(), 1e-3))
     log(f"[simp] {len(fi)} fit rows, {len(vi)} validation rows; W1 = {w1}, W2 = {w2:.3f}")
 
+    # Area balance (measured in docs/simp-calibration.md): `weights` scales each row's loss by
+    # the inverse frequency of its area among the fit rows (mean 1), `sampling` draws every
+    # batch with probabilities in that proportion instead; validation stays unweighted.
+    counts = np.bincount(tr["area"][fi], minlength=N_AREAS).astype(np.float64)
+    inv = np.where(counts > 0, 1.0 / np.maximum(counts, 1.0), 0.0)
+    row_w = inv[tr["area"]]
+    row_w = row_w / row_w[fi].mean()
+    W = t(row_w)
+    weighted = args.area_balance == "weights"
+
     def loss_of(rows):
-        return simp_loss(model(X[rows]), Mk[rows], A[rows], Y[rows], args.components, w1, w2)[0]
+        loss = simp_loss(model(X[rows]), Mk[rows], A[rows], Y[rows], args.components, w1, w2)[0]
+        return loss * W[rows] if weighted and model.training else loss
+
+    batch_fn = None
+    if args.area_balance == "sampling":
+        p = row_w[fi] / row_w[fi].sum()
+
+        def batch_fn(rng_):
+            for _ in range(max(1, len(fi) // args.batch)):
+                yield rng_.choice(len(fi), size=args.batch, replace=True, p=p)
 
     step, evaluate = step_and_evaluate(model, loss_of, fi, vi)
     history = fit("simp", step, evaluate, model.parameters, len(fi), args, rng, args.max_epochs,
-                  weight_decay=args.simp_weight_decay)
+                  weight_decay=args.simp_weight_decay, batch_fn=batch_fn)
     model.eval()
     export = SimpExport(model, x_mean, x_std, y_mean, y_std).eval()
     metrics = {name: simp_metrics(export, d, args.components) for name, d in [("test", te)] if len(d["area"])}
-    info = {"history": history, "w1": w1, "w2": w2, "held_out": metrics,
+    info = {"history": history, "w1": w1, "w2": w2, "area_balance": args.area_balance, "held_out": metrics,
             "normalisation": norm_record(data.summary(root)["feature_names"], x_mean, x_std)}
     return export, info, te
 
@@ -236,6 +256,8 @@ def main():
     ap.add_argument("--patience", type=int, default=3)
     ap.add_argument("--simp-dropout", type=float, default=0.1)
     ap.add_argument("--simp-weight-decay", type=float, default=0.0)
+    ap.add_argument("--area-balance", choices=["none", "weights", "sampling"], default="none",
+                    help="SIMP: weight rows, or sample batches, by the inverse frequency of their area")
     ap.add_argument("--max-steps", type=int, default=0, help="stop each model after this many steps (tests)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--paper-state", action=argparse.BooleanOptionalAction, default=True,
