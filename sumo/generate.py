@@ -1,12 +1,18 @@
 #!/usr/bin/env python3
-"""Simulated US-101-like traffic with SUMO, converted to the NGSIM CSV format.
+"""Simulated highway traffic with SUMO, converted to the NGSIM CSV format.
 
     python3 sumo/generate.py --minutes 30 --seed 1 --out data/sumo
+    python3 sumo/generate.py --scenario freeway --lanes 4 --lane-width 3.75 --speed-limit 33 \
+        --demand 4800 --minutes 10 --seed 2 --out data/sumo-freeway
 
-writes <out>/sumo_us101_s<seed>.csv (NGSIM columns, feet) and .road.json beside it, so that
-`scenecast prepare` reads simulated and real traffic with one reader. The scenario (us101.*.xml
-beside this file) follows the NGSIM US-101 study area: 640 m, five mainline lanes, an
-auxiliary lane from the on-ramp to the off-ramp. SUMO runs the sublane model (lane changes are
+writes <out>/sumo_<scenario>_s<seed>.csv (NGSIM columns, feet) and .road.json beside it, so that
+`scenecast prepare` reads simulated and real traffic with one reader. Scenarios:
+- `us101` (default, the training data): follows the NGSIM US-101 study area (us101.*.xml beside
+  this file): 640 m, five mainline lanes, an auxiliary lane from the on-ramp to the off-ramp,
+  a congested regime (docs/calibration.md).
+- `freeway`: a straight road of `--lanes` lanes of `--lane-width` m, 300 m of approach, a 1 km
+  study section and 300 m beyond, at `--speed-limit` m/s with `--demand` veh/h: free-flow
+  traffic (trucks capped at 25 m/s), for evaluation away from the training regime. SUMO runs the sublane model (lane changes are
 continuous in time) at 0.1 s steps with heterogeneous drivers. Teleports are disabled; vehicles
 involved in a collision are dropped from the output (and counted).
 """
@@ -62,6 +68,25 @@ def run(cmd, **kw):
     return r
 
 
+def build_freeway_net(work, lanes, width, speed):
+    """A straight road: approach, study section, downstream."""
+    nod = os.path.join(work, "freeway.nod.xml")
+    edg = os.path.join(work, "freeway.edg.xml")
+    with open(nod, "w") as f:
+        f.write("<nodes>\n")
+        for nid, x in [("a", 0.0), ("b", 300.0), ("c", 1300.0), ("d", 1600.0)]:
+            f.write(f'  <node id="{nid}" x="{x}" y="0.0"/>\n')
+        f.write("</nodes>\n")
+    with open(edg, "w") as f:
+        f.write("<edges>\n")
+        for eid, a, b in [("approach", "a", "b"), ("study", "b", "c"), ("down", "c", "d")]:
+            f.write(f'  <edge id="{eid}" from="{a}" to="{b}" numLanes="{lanes}" speed="{speed}" width="{width}"/>\n')
+        f.write("</edges>\n")
+    net = os.path.join(work, "freeway.net.xml")
+    run(["netconvert", "--node-files", nod, "--edge-files", edg, "--no-turnarounds", "true", "-o", net])
+    return net
+
+
 def build_net(work):
     net = os.path.join(work, "us101.net.xml")
     run(["netconvert", "--node-files", os.path.join(HERE, "us101.nod.xml"),
@@ -78,16 +103,16 @@ def build_net(work):
     return net
 
 
-def write_routes(path, seconds):
+def write_routes(path, seconds, routes=ROUTES, vtypes=VTYPES):
     with open(path, "w") as f:
         f.write("<routes>\n  <vTypeDistribution id=\"mix\">\n")
-        for vid, p, attrs in VTYPES:
+        for vid, p, attrs in vtypes:
             a = " ".join(f'{k}="{v}"' for k, v in attrs.items())
             f.write(f'    <vType id="{vid}" probability="{p}" laneChangeModel="SL2015" {a}/>\n')
         f.write("  </vTypeDistribution>\n")
-        for rid, edges, vph in ROUTES:
+        for rid, edges, vph in routes:
             f.write(f'  <route id="{rid}" edges="{edges}"/>\n')
-        for rid, _, vph in ROUTES:
+        for rid, _, vph in routes:
             f.write(f'  <flow id="{rid}" route="{rid}" type="mix" begin="0" end="{seconds}" '
                     f'vehsPerHour="{vph}" departLane="best" departSpeed="max" departPos="base"/>\n')
         f.write("</routes>\n")
@@ -112,13 +137,24 @@ def main():
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--warmup", type=float, default=180.0, help="seconds simulated before recording")
     ap.add_argument("--out", required=True)
+    ap.add_argument("--scenario", choices=["us101", "freeway"], default="us101")
+    ap.add_argument("--lanes", type=int, default=4, help="freeway: lanes")
+    ap.add_argument("--lane-width", type=float, default=3.75, help="freeway: lane width (m)")
+    ap.add_argument("--speed-limit", type=float, default=33.0, help="freeway: speed limit (m/s)")
+    ap.add_argument("--demand", type=float, default=4800.0, help="freeway: veh/h over all lanes")
     args = ap.parse_args()
     os.makedirs(args.out, exist_ok=True)
     total = args.warmup + 60.0 * args.minutes
     with tempfile.TemporaryDirectory() as work:
-        net = build_net(work)
         routes = os.path.join(work, "routes.rou.xml")
-        write_routes(routes, total)
+        if args.scenario == "us101":
+            net = build_net(work)
+            write_routes(routes, total)
+        else:
+            net = build_freeway_net(work, args.lanes, args.lane_width, args.speed_limit)
+            # Trucks are capped below the limit, as on most free-flowing motorways.
+            vtypes = [(v, p, dict(a, maxSpeed="25.0") if v == "truck" else a) for v, p, a in VTYPES]
+            write_routes(routes, total, [("through", "approach study down", args.demand)], vtypes)
         fcd = os.path.join(work, "fcd.xml")
         coll = os.path.join(work, "collisions.xml")
         stats = os.path.join(work, "stats.xml")
@@ -162,7 +198,7 @@ def main():
                                                  float(v.get("acceleration", "0")),
                                                  n_lanes - int(lane.split("_")[1])))
             el.clear()
-    name = f"sumo_us101_s{args.seed}"
+    name = f"sumo_{args.scenario}_s{args.seed}"
     path = os.path.join(args.out, name + ".csv")
     with open(path, "w", newline="") as f:
         w = csv.writer(f)
@@ -177,8 +213,12 @@ def main():
                             f"{acc / FT:.3f}", lane, 0, 0, "0.000", "0.000"])
     with open(os.path.join(args.out, name + ".road.json"), "w") as f:
         json.dump({"lane_markings_ft": [round(m / FT, 3) for m in marks],
-                   "source": f"SUMO {name}: sumo/generate.py --minutes {args.minutes} --seed {args.seed}",
-                   "notes": "Lane 6 is the auxiliary lane (on-ramp to off-ramp).",
+                   "source": f"SUMO {name}: sumo/generate.py --minutes {args.minutes} --seed {args.seed}"
+                             + ("" if args.scenario == "us101" else
+                                f" --scenario {args.scenario} --lanes {args.lanes} --lane-width {args.lane_width}"
+                                f" --speed-limit {args.speed_limit} --demand {args.demand}"),
+                   "notes": "Lane 6 is the auxiliary lane (on-ramp to off-ramp)." if args.scenario == "us101"
+                            else "Straight road, no ramps.",
                    "collided_vehicles_dropped": len(collided), "teleports": teleports}, f, indent=1)
     print(f"{path}: {len(rows)} vehicles, {sum(len(r) for r in rows.values())} rows; "
           f"{len(collided)} collided vehicles dropped, {teleports} teleports")

@@ -59,3 +59,58 @@ fn sumo_traffic_goes_through_prepare() {
     assert!(rows > 1000, "{rows} SIMP rows");
     assert!(prep.join("cvae/yield/train/cond.npy").exists());
 }
+
+#[test]
+fn freeway_scenario_has_its_lanes_widths_and_free_flow_speeds() {
+    // The parametrised scenario: three lanes of 3.4 m at a 30 m/s limit, light demand.
+    let dir = tempfile::tempdir().unwrap();
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/sumo/generate.py");
+    let out = Command::new("python3")
+        .args([
+            script,
+            "--scenario",
+            "freeway",
+            "--lanes",
+            "3",
+            "--lane-width",
+            "3.4",
+            "--speed-limit",
+            "30",
+            "--demand",
+            "2400",
+            "--minutes",
+            "0.5",
+            "--warmup",
+            "60",
+            "--seed",
+            "4",
+            "--out",
+        ])
+        .arg(dir.path())
+        .output()
+        .expect("python3");
+    assert!(
+        out.status.success(),
+        "generate.py failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let csv = dir.path().join("sumo_freeway_s4.csv");
+    let road = scenecast::data::road::read(&scenecast::data::road::beside(&csv)).unwrap();
+    let m = road.markings();
+    assert_eq!(m.len(), 4, "three lanes: {m:?}");
+    for w in m.windows(2) {
+        assert!((w[1] - w[0] - 3.4).abs() < 0.01, "lane width {:?}", m);
+    }
+    let tracks = scenecast::data::ngsim::read(&csv).unwrap();
+    assert!(tracks.len() > 20, "{} vehicles", tracks.len());
+    let mut speeds: Vec<f64> = tracks
+        .iter()
+        .flat_map(|t| t.rows.iter().map(|r| r.speed))
+        .collect();
+    speeds.sort_by(f64::total_cmp);
+    let median = speeds[speeds.len() / 2];
+    // Free flow: the median car runs near the limit, far above the US-101 scenario's 14 m/s.
+    assert!(median > 24.0 && median < 36.0, "median speed {median}");
+    let trucks = tracks.iter().filter(|t| t.rows[0].class == 3);
+    assert!(trucks.flat_map(|t| &t.rows).all(|r| r.speed <= 25.5));
+}

@@ -529,6 +529,9 @@ pub struct Report {
     pub simp_calibration: String,
     /// The upper module without its calibration, on the same frames.
     pub simp_uncalibrated: SimpMetrics,
+    /// Frames whose SIMP input the service would flag out of distribution, and how often each
+    /// feature was flagged (None: the models record no training ranges).
+    pub out_of_distribution: Option<(u64, BTreeMap<String, u64>)>,
     /// Wall time of the run (s).
     pub seconds: f64,
     /// Scenes to draw (not in the JSON).
@@ -902,6 +905,18 @@ pub fn evaluate(prepared: &Path, models: Arc<ModelSet>, opts: &EvalOptions) -> R
         .map(|(raw, mask)| SimpCalibration::default().apply(raw, mask))
         .collect();
     let simp_uncalibrated = simp_metrics(&simp_rows, &uncalibrated, None, &opts.sampler);
+    let out_of_distribution = models.manifest.training_ranges.as_ref().map(|r| {
+        let mut per: BTreeMap<String, u64> = BTreeMap::new();
+        let mut rows = 0;
+        for row in &simp_rows {
+            let f = r.flag(&row.features);
+            rows += !f.is_empty() as u64;
+            for x in f {
+                *per.entry(x.feature).or_default() += 1;
+            }
+        }
+        (rows, per)
+    });
     drop(uncalibrated);
     let prior = training_prior(&models);
     let simp = simp_metrics(&simp_rows, &simp_out, prior.as_ref(), &opts.sampler);
@@ -1046,6 +1061,7 @@ pub fn evaluate(prepared: &Path, models: Arc<ModelSet>, opts: &EvalOptions) -> R
         simp,
         simp_calibration: calibration.description,
         simp_uncalibrated,
+        out_of_distribution,
         seconds: started.elapsed().as_secs_f64(),
         scenes,
     })

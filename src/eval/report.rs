@@ -366,6 +366,29 @@ pub fn markdown(r: &Report, scene_files: &[(String, String)]) -> String {
         );
     }
     s.push('\n');
+    if let Some((n, per)) = &r.out_of_distribution {
+        let mut top: Vec<(&String, &u64)> = per.iter().collect();
+        top.sort_by(|a, b| b.1.cmp(a.1).then(a.0.cmp(b.0)));
+        let _ = writeln!(
+            s,
+            "Frames the service would flag out of distribution (a SIMP input beyond the training \
+             range by more than 10 % of its width): {n} of {} ({}){}.\n",
+            m.rows,
+            f3((m.rows > 0).then(|| *n as f64 / m.rows as f64)),
+            if top.is_empty() {
+                String::new()
+            } else {
+                format!(
+                    "; most often {}",
+                    top.iter()
+                        .take(4)
+                        .map(|(f, k)| format!("`{f}` ({k})"))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                )
+            }
+        );
+    }
     let share = |k: u64| f3((m.late_rows > 0).then(|| k as f64 / m.late_rows as f64));
     let _ = writeln!(
         s,
