@@ -3,21 +3,15 @@
 
 use std::process::Command;
 
-#[test]
-fn sumo_traffic_goes_through_prepare() {
+/// Runs sumo/generate.py for 30 s after a 60 s warm-up with `args`, into a new directory.
+fn generate(args: &[&str]) -> tempfile::TempDir {
     let dir = tempfile::tempdir().unwrap();
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/sumo/generate.py");
     let out = Command::new("python3")
-        .args([
-            script,
-            "--minutes",
-            "0.5",
-            "--warmup",
-            "60",
-            "--seed",
-            "3",
-            "--out",
-        ])
+        .arg(script)
+        .args(["--minutes", "0.5", "--warmup", "60"])
+        .args(args)
+        .arg("--out")
         .arg(dir.path())
         .output()
         .expect("python3");
@@ -26,6 +20,12 @@ fn sumo_traffic_goes_through_prepare() {
         "generate.py failed: {}",
         String::from_utf8_lossy(&out.stderr)
     );
+    dir
+}
+
+#[test]
+fn sumo_traffic_goes_through_prepare() {
+    let dir = generate(&["--seed", "3"]);
     let csv = dir.path().join("sumo_us101_s3.csv");
     let road: serde_json::Value = serde_json::from_str(
         &std::fs::read_to_string(dir.path().join("sumo_us101_s3.road.json")).unwrap(),
@@ -63,37 +63,20 @@ fn sumo_traffic_goes_through_prepare() {
 #[test]
 fn freeway_scenario_has_its_lanes_widths_and_free_flow_speeds() {
     // The parametrised scenario: three lanes of 3.4 m at a 30 m/s limit, light demand.
-    let dir = tempfile::tempdir().unwrap();
-    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/sumo/generate.py");
-    let out = Command::new("python3")
-        .args([
-            script,
-            "--scenario",
-            "freeway",
-            "--lanes",
-            "3",
-            "--lane-width",
-            "3.4",
-            "--speed-limit",
-            "30",
-            "--demand",
-            "2400",
-            "--minutes",
-            "0.5",
-            "--warmup",
-            "60",
-            "--seed",
-            "4",
-            "--out",
-        ])
-        .arg(dir.path())
-        .output()
-        .expect("python3");
-    assert!(
-        out.status.success(),
-        "generate.py failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let dir = generate(&[
+        "--scenario",
+        "freeway",
+        "--lanes",
+        "3",
+        "--lane-width",
+        "3.4",
+        "--speed-limit",
+        "30",
+        "--demand",
+        "2400",
+        "--seed",
+        "4",
+    ]);
     let csv = dir.path().join("sumo_freeway_s4.csv");
     let road = scenecast::data::road::read(&scenecast::data::road::beside(&csv)).unwrap();
     let m = road.markings();
