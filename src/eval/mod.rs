@@ -217,6 +217,9 @@ impl Default for EvalOptions {
 struct PreparedSummary {
     schema_version: u32,
     data_sha256: String,
+    /// The split rule, as the trainer records it.
+    #[serde(default)]
+    split: serde_json::Value,
     sources: Vec<SourceRef>,
     events: Vec<EventRef>,
 }
@@ -494,8 +497,11 @@ pub struct Report {
     pub prepared: String,
     /// Its data hash.
     pub data_sha256: String,
-    /// Whether the models were trained on exactly this prepared data (so `test` is held out).
+    /// Whether the models were trained on the train split of this data's sources with the same
+    /// split rule (so `test` is held out).
     pub trained_on_this_data: bool,
+    /// Whether they were trained on other sources as well.
+    pub trained_on_more: bool,
     /// Events evaluated.
     pub split: SplitFilter,
     /// Model version.
@@ -883,7 +889,28 @@ pub fn evaluate(prepared: &Path, models: Arc<ModelSet>, opts: &EvalOptions) -> R
         .and_then(|t| t.pointer("/data/sha256"))
         .and_then(|v| v.as_str())
         .map(str::to_string);
-    let trained_on_this_data = trained_sha.as_deref() == Some(summary.data_sha256.as_str());
+    // The split hashes each source's file name with the vehicle id, so data whose every source
+    // (same file, same road, same split rule) was among the models' training sources has its
+    // test split held out as well, even if the models saw other sources too.
+    let training = models.manifest.extra.get("training");
+    let trained_sources: Vec<(&str, &str)> = training
+        .and_then(|t| t.pointer("/data/sources"))
+        .and_then(|v| v.as_array())
+        .map(|a| {
+            a.iter()
+                .filter_map(|s| Some((s.get("sha256")?.as_str()?, s.get("road_sha256")?.as_str()?)))
+                .collect()
+        })
+        .unwrap_or_default();
+    let same_split = training.and_then(|t| t.pointer("/data/split")) == Some(&summary.split);
+    let trained_on_these_sources = same_split
+        && summary
+            .sources
+            .iter()
+            .all(|s| trained_sources.contains(&(s.sha256.as_str(), s.road_sha256.as_str())));
+    let trained_on_exactly = trained_sha.as_deref() == Some(summary.data_sha256.as_str());
+    let trained_on_this_data = trained_on_exactly || trained_on_these_sources;
+    let trained_on_more = trained_on_this_data && !trained_on_exactly;
     if opts.split == SplitFilter::Train && !trained_on_this_data {
         tracing::warn!("evaluating a train split the models were not trained on");
     }
@@ -1046,6 +1073,7 @@ pub fn evaluate(prepared: &Path, models: Arc<ModelSet>, opts: &EvalOptions) -> R
         prepared: prepared.display().to_string(),
         data_sha256: summary.data_sha256,
         trained_on_this_data,
+        trained_on_more,
         split: opts.split,
         model_version: models.manifest.model_version.clone(),
         events: event_counts,

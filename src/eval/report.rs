@@ -147,7 +147,9 @@ pub fn markdown(r: &Report, scene_files: &[(String, String)]) -> String {
             super::SplitFilter::Train => "train split",
             super::SplitFilter::All => "all events",
         },
-        if r.trained_on_this_data {
+        if r.trained_on_more {
+            "the models were trained on the train split of these sources, with other sources"
+        } else if r.trained_on_this_data {
             "the models were trained on the train split of exactly this data"
         } else {
             "the models were not trained on this data"
