@@ -88,7 +88,7 @@ impl Simp {
     ) -> Result<Vec<SimpOutput>> {
         Ok(self
             .predict_raw(features)?
-            .iter()
+            .into_iter()
             .zip(masks)
             .map(|(raw, mask)| self.calibration.apply(raw, mask))
             .collect())

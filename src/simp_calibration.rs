@@ -90,12 +90,11 @@ pub struct FoldCalibration {
 }
 
 impl CalibrationSpec {
-    /// The held-out calibration of the fold holding source `stem`, if any fold does.
-    pub fn held_out(&self, stem: &str) -> Option<(usize, &SimpCalibration)> {
+    /// The fold holding source `stem`, if any fold does.
+    pub fn fold_of(&self, stem: &str) -> Option<usize> {
         self.folds
             .iter()
             .position(|f| f.sources.iter().any(|s| s == stem))
-            .map(|i| (i, &self.folds[i].calibration))
     }
 }
 
@@ -149,56 +148,55 @@ impl SimpCalibration {
         }
     }
 
-    /// The standardised features the linear term reads.
-    fn standardised(&self, x: &[f32; N_SIMP_FEATURES]) -> Vec<f64> {
-        self.feature_mean
-            .iter()
-            .zip(&self.feature_std)
-            .zip(x)
-            .map(|((m, sd), &v)| (v as f64 - m) / sd)
-            .collect()
-    }
-
     /// Calibrated area weights of one raw output.
     pub fn weights(&self, raw: &RawSimp, mask: &[bool; N_AREAS]) -> [f64; N_AREAS] {
-        let phi = self.standardised(&raw.features);
+        // The linear term in the standardised features (empty vectors: none).
+        let mut linear = [0.0; N_AREAS];
+        for (((w, m), sd), &x) in self
+            .feature_weights
+            .iter()
+            .zip(&self.feature_mean)
+            .zip(&self.feature_std)
+            .zip(&raw.features)
+        {
+            let phi = (x as f64 - m) / sd;
+            for a in 0..N_AREAS {
+                linear[a] += phi * w[a];
+            }
+        }
         let z: [f64; N_AREAS] = std::array::from_fn(|a| {
-            raw.logits[a] / self.temperature
-                + self.area_bias[a]
-                + phi
-                    .iter()
-                    .zip(&self.feature_weights)
-                    .map(|(p, w)| p * w[a])
-                    .sum::<f64>()
+            raw.logits[a] / self.temperature + self.area_bias[a] + linear[a]
         });
         masked_softmax(&z, mask)
+    }
+
+    /// Calibrates the GMM of area index `area` in place.
+    fn calibrate_gmm(&self, area: usize, g: &mut Gmm2) {
+        if area == Area::Keep.index() {
+            return;
+        }
+        for c in &mut g.components {
+            c.mu[1] = self.ttlc_shift + self.ttlc_gain * c.mu[1];
+            c.sigma[1] = (c.sigma[1] * self.ttlc_gain).max(MIN_SIGMA);
+            c.sigma[0] = (c.sigma[0] * self.destination_spread).max(MIN_SIGMA);
+        }
     }
 
     /// The calibrated GMM of area index `area`.
     pub fn gmm(&self, area: usize, g: &Gmm2) -> Gmm2 {
         let mut out = g.clone();
-        if area == Area::Keep.index() {
-            return out;
-        }
-        for c in &mut out.components {
-            c.mu[1] = self.ttlc_shift + self.ttlc_gain * c.mu[1];
-            c.sigma[1] = (c.sigma[1] * self.ttlc_gain).max(MIN_SIGMA);
-            c.sigma[0] = (c.sigma[0] * self.destination_spread).max(MIN_SIGMA);
-        }
+        self.calibrate_gmm(area, &mut out);
         out
     }
 
-    /// Applies the calibration to one raw output.
-    pub fn apply(&self, raw: &RawSimp, mask: &[bool; N_AREAS]) -> SimpOutput {
-        SimpOutput {
-            weights: self.weights(raw, mask),
-            gmms: raw
-                .gmms
-                .iter()
-                .enumerate()
-                .map(|(a, g)| self.gmm(a, g))
-                .collect(),
+    /// Applies the calibration to one raw output, reusing its GMMs.
+    pub fn apply(&self, raw: RawSimp, mask: &[bool; N_AREAS]) -> SimpOutput {
+        let weights = self.weights(&raw, mask);
+        let mut gmms = raw.gmms;
+        for (a, g) in gmms.iter_mut().enumerate() {
+            self.calibrate_gmm(a, g);
         }
+        SimpOutput { weights, gmms }
     }
 }
 
@@ -236,10 +234,11 @@ const GAIN_RANGE: (f64, f64) = (0.25, 4.0);
 /// likelihood of the true area, the TTLC map by least squares of the true area's mean TTLC on
 /// lane-change frames, the destination spread by maximum likelihood of the true y_s given the
 /// true y_t on those frames.
-pub fn fit(rows: &[FitRow], linear: bool) -> SimpCalibration {
+pub fn fit(rows: &[&FitRow], linear: bool) -> SimpCalibration {
     let mut cal = fit_weights(rows, linear);
     let lane_changes: Vec<&FitRow> = rows
         .iter()
+        .copied()
         .filter(|r| r.area != Area::Keep.index())
         .collect();
     (cal.ttlc_shift, cal.ttlc_gain) = fit_ttlc(&lane_changes);
@@ -250,7 +249,7 @@ pub fn fit(rows: &[FitRow], linear: bool) -> SimpCalibration {
 /// Newton's method on the mean negative log-likelihood of the true area, which is convex in
 /// (1 / temperature, biases, linear weights): the corrected logits are linear in them.
 /// Parameters: 1 / temperature, then per area but keep its bias and feature weights.
-fn fit_weights(rows: &[FitRow], linear: bool) -> SimpCalibration {
+fn fit_weights(rows: &[&FitRow], linear: bool) -> SimpCalibration {
     let keep = Area::Keep.index();
     let free: Vec<usize> = (0..N_AREAS).filter(|&a| a != keep).collect();
     let n_rows = rows.len().max(1) as f64;
@@ -474,7 +473,7 @@ mod tests {
     #[test]
     fn identity_changes_nothing() {
         let r = row([0.3, -1.0, 2.0, 0.0, 1.0], 4, 2.0, 2.0);
-        let out = SimpCalibration::default().apply(&r.raw, &r.mask);
+        let out = SimpCalibration::default().apply(r.raw.clone(), &r.mask);
         assert!(SimpCalibration::default().is_identity());
         let plain = masked_softmax(&r.raw.logits, &r.mask);
         assert_eq!(out.weights, plain);
@@ -506,7 +505,7 @@ mod tests {
         for i in 0..400 {
             rows.push(row(logits, if i % 4 == 0 { 0 } else { 4 }, 2.0, 2.0));
         }
-        let cal = fit(&rows, false);
+        let cal = fit(&rows.iter().collect::<Vec<_>>(), false);
         let w = cal.weights(&rows[0].raw, &[true; N_AREAS]);
         assert!((w[0] - 0.25).abs() < 0.01, "{w:?}");
         assert!((w[4] - 0.75).abs() < 0.01, "{w:?}");
@@ -526,8 +525,9 @@ mod tests {
                 r
             })
             .collect();
-        let plain = fit(&rows, false);
-        let lin = fit(&rows, true);
+        let refs: Vec<&FitRow> = rows.iter().collect();
+        let plain = fit(&refs, false);
+        let lin = fit(&refs, true);
         let w_plain = plain.weights(&rows[0].raw, &rows[0].mask)[0];
         let (w_on, w_off) = (
             lin.weights(&rows[0].raw, &rows[0].mask)[0],
@@ -548,7 +548,7 @@ mod tests {
                 row([0.0; N_AREAS], 0, m, 2.0 * (m - 1.5) + 1.5)
             })
             .collect();
-        let cal = fit(&rows, false);
+        let cal = fit(&rows.iter().collect::<Vec<_>>(), false);
         assert!((cal.ttlc_gain - 2.0).abs() < 1e-9 && (cal.ttlc_shift + 1.5).abs() < 1e-9);
         // Every truth is then at its component's mean, so y_s = 0 is at its conditional mean:
         // the narrowest destination spread wins.

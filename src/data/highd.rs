@@ -177,13 +177,8 @@ pub fn read(prefix: &Path) -> Result<Vec<Carriageway>> {
         c("xVelocity")?,
         c("xAcceleration")?,
     );
-    // Direction 1 runs towards -x: its longitudinal position is measured back from the largest
-    // x of the recording, so that it grows along the travel.
-    let mut x_end = f64::NEG_INFINITY;
-    for r in 0..tr.rows.len() {
-        x_end = x_end.max(tr.num(r, cx)? + tr.num(r, cw)?);
-    }
-    let mut samples: BTreeMap<u64, (Vec<Sample>, f64, f64)> = BTreeMap::new();
+    // Each row once: (id, direction, t, x, y, width, height, xVelocity, xAcceleration).
+    let mut parsed = Vec::with_capacity(tr.rows.len());
     for r in 0..tr.rows.len() {
         let id = tr.num(r, cid)? as u64;
         let (dir, _) = *vehicles.get(&id).ok_or_else(|| {
@@ -194,21 +189,32 @@ pub fn read(prefix: &Path) -> Result<Vec<Carriageway>> {
                 format!("vehicle {id} not in tracksMeta"),
             )
         })?;
+        let t = (tr.num(r, cf)? - 1.0) / frame_rate;
         let (x, y, w, h) = (
             tr.num(r, cx)?,
             tr.num(r, cy)?,
             tr.num(r, cw)?,
             tr.num(r, ch)?,
         );
-        let (vx, ax) = (tr.num(r, cvx)?, tr.num(r, cax)?);
+        parsed.push((id, dir, t, x, y, w, h, tr.num(r, cvx)?, tr.num(r, cax)?));
+    }
+    // Direction 1 runs towards -x: its longitudinal position is measured back from the largest
+    // x of the recording, so that it grows along the travel.
+    let x_end = parsed
+        .iter()
+        .map(|p| p.3 + p.5)
+        .fold(f64::NEG_INFINITY, f64::max);
+    let mut samples: BTreeMap<u64, (Vec<Sample>, f64, f64)> = BTreeMap::new();
+    for (id, dir, t, x, y, w, h, vx, ax) in parsed {
         let centre = y + h / 2.0;
-        let t = (tr.num(r, cf)? - 1.0) / frame_rate;
         let s = match dir {
             2 => (t, x + w, centre - lower[0], vx, ax),
             _ => (t, x_end - x, upper[upper.len() - 1] - centre, -vx, -ax),
         };
-        let e = samples.entry(id).or_insert((Vec::new(), w, h));
-        e.0.push(s);
+        samples.entry(id).or_insert((Vec::new(), w, h)).0.push(s);
+    }
+    for (rows, _, _) in samples.values_mut() {
+        rows.sort_by(|a, b| a.0.total_cmp(&b.0));
     }
 
     let mut out = Vec::new();
@@ -231,9 +237,7 @@ pub fn read(prefix: &Path) -> Result<Vec<Carriageway>> {
             if d != dir {
                 continue;
             }
-            let mut rows = rows.clone();
-            rows.sort_by(|a, b| a.0.total_cmp(&b.0));
-            let resampled: Vec<Record> = resample(&rows)
+            let resampled: Vec<Record> = resample(rows)
                 .into_iter()
                 .map(|(frame, s)| Record {
                     vehicle: id,

@@ -96,9 +96,9 @@ pub fn calibrate(
     let raw = super::predict_raw_chunked(models, &feats)?;
     let fit_rows: Vec<FitRow> = simp_rows
         .iter()
-        .zip(&raw)
+        .zip(raw)
         .map(|(r, raw)| FitRow {
-            raw: raw.clone(),
+            raw,
             mask: r.mask,
             area: r.area,
             y_s: r.y_s,
@@ -110,11 +110,11 @@ pub fn calibrate(
         .into_par_iter()
         .map(|held| {
             // held == k: every fold (the served fit).
-            let train: Vec<FitRow> = fit_rows
+            let train: Vec<&FitRow> = fit_rows
                 .iter()
                 .zip(&row_fold)
                 .filter(|(_, f)| **f != held)
-                .map(|(r, _)| r.clone())
+                .map(|(r, _)| r)
                 .collect();
             simp_calibration::fit(&train, linear)
         })
@@ -122,16 +122,18 @@ pub fn calibrate(
     let fold_rows: Vec<usize> = (0..k)
         .map(|f| row_fold.iter().filter(|&&x| x == f).count())
         .collect();
-    let score = |cal: &dyn Fn(usize) -> SimpCalibration| -> SimpMetrics {
+    // SIMP's metrics with fold f's frames under calibration `per_fold[f]`.
+    let score = |per_fold: &[&SimpCalibration]| -> SimpMetrics {
         let outs: Vec<SimpOutput> = fit_rows
             .iter()
             .zip(&row_fold)
-            .map(|(r, &f)| cal(f).apply(&r.raw, &r.mask))
+            .map(|(r, &f)| per_fold[f].apply(r.raw.clone(), &r.mask))
             .collect();
         simp_metrics(&simp_rows, &outs, None, &SamplerOptions::default())
     };
-    let raw_metrics = score(&|_| SimpCalibration::default());
-    let held_out = score(&|f| fits[f].clone());
+    let identity = SimpCalibration::default();
+    let raw_metrics = score(&vec![&identity; k]);
+    let held_out = score(&fits[..k].iter().collect::<Vec<_>>());
     let sources: BTreeSet<&str> = simp_rows
         .iter()
         .map(|r: &SimpRow| r.source.as_str())
@@ -176,15 +178,14 @@ pub fn calibrate(
 /// A short Markdown table of the run: uncalibrated against held-out calibrated SIMP.
 pub fn summary_table(run: &CalibrationRun) -> String {
     let line = |name: &str, m: &SimpMetrics| {
-        let late = |x: u64| x as f64 / m.late_rows.max(1) as f64;
         let keep = crate::areas::Area::Keep.index();
         format!(
             "| {name} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {} | {:.3} |\n",
             m.accuracy,
             m.brier,
             m.ece,
-            late(m.late_top_hits),
-            late(m.late_true_sampled),
+            m.late_top_share().unwrap_or(0.0),
+            m.late_sampled_share().unwrap_or(0.0),
             m.ttlc_recent
                 .rmse()
                 .map_or("-".into(), |v| format!("{v:.2}")),

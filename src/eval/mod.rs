@@ -32,6 +32,7 @@ use crate::data::{ngsim, road};
 use crate::error::{Error, Result};
 use crate::features::{self, N_SIMP_FEATURES, StateLayout};
 use crate::models::ModelSet;
+use crate::out_of_distribution::TrainingRanges;
 use crate::predictor::Predictor;
 use crate::sampler::{self, AreaSamples, AreaTask, DT, SamplerOptions};
 use crate::simp::SimpOutput;
@@ -440,6 +441,18 @@ pub struct SimpMetrics {
     pub ttlc_recent: SquaredError,
 }
 
+impl SimpMetrics {
+    /// Share of the late lane-change rows whose top area is the true one.
+    pub fn late_top_share(&self) -> Option<f64> {
+        (self.late_rows > 0).then(|| self.late_top_hits as f64 / self.late_rows as f64)
+    }
+
+    /// Share of the late lane-change rows whose true area gets samples.
+    pub fn late_sampled_share(&self) -> Option<f64> {
+        (self.late_rows > 0).then(|| self.late_true_sampled as f64 / self.late_rows as f64)
+    }
+}
+
 /// How close to the crossing a lane-change row counts as late (s): by then the top area should
 /// be right and the true area sampled.
 pub const LATE_S: f64 = 1.5;
@@ -706,7 +719,7 @@ pub(crate) struct LabelledData {
 
 /// The stem of a source path (`dir/USA_US101-3_1_T-1.csv` -> `USA_US101-3_1_T-1`), which names
 /// a window in a calibration's folds.
-pub fn source_stem(path: &str) -> String {
+fn source_stem(path: &str) -> String {
     Path::new(path)
         .file_stem()
         .map(|s| s.to_string_lossy().into_owned())
@@ -882,69 +895,34 @@ pub fn evaluate(prepared: &Path, models: Arc<ModelSet>, opts: &EvalOptions) -> R
         case_row,
         case_event,
     } = label_prepared(prepared, opts.split)?;
-    let trained_sha = models
-        .manifest
-        .extra
-        .get("training")
-        .and_then(|t| t.pointer("/data/sha256"))
-        .and_then(|v| v.as_str())
-        .map(str::to_string);
-    // The split hashes each source's file name with the vehicle id, so data whose every source
-    // (same file, same road, same split rule) was among the models' training sources has its
-    // test split held out as well, even if the models saw other sources too.
-    let training = models.manifest.extra.get("training");
-    let trained_sources: Vec<(&str, &str)> = training
-        .and_then(|t| t.pointer("/data/sources"))
-        .and_then(|v| v.as_array())
-        .map(|a| {
-            a.iter()
-                .filter_map(|s| Some((s.get("sha256")?.as_str()?, s.get("road_sha256")?.as_str()?)))
-                .collect()
-        })
-        .unwrap_or_default();
-    let same_split = training.and_then(|t| t.pointer("/data/split")) == Some(&summary.split);
-    let trained_on_these_sources = same_split
-        && summary
-            .sources
-            .iter()
-            .all(|s| trained_sources.contains(&(s.sha256.as_str(), s.road_sha256.as_str())));
-    let trained_on_exactly = trained_sha.as_deref() == Some(summary.data_sha256.as_str());
-    let trained_on_this_data = trained_on_exactly || trained_on_these_sources;
-    let trained_on_more = trained_on_this_data && !trained_on_exactly;
+    let (trained_on_this_data, trained_on_more) = trained_on(&models, &summary);
     if opts.split == SplitFilter::Train && !trained_on_this_data {
         tracing::warn!("evaluating a train split the models were not trained on");
     }
 
     // SIMP once over every frame; the cases read their frame's output.
     let feats: Vec<[f32; N_SIMP_FEATURES]> = simp_rows.iter().map(|r| r.features).collect();
-    let masks: Vec<[bool; N_AREAS]> = simp_rows.iter().map(|r| r.mask).collect();
     let calibration = CalibrationUse::new(&models, &summary, &simp_rows)?;
     let raw = predict_raw_chunked(&models, &feats)?;
-    let simp_out: Vec<SimpOutput> = raw
-        .iter()
-        .zip(&masks)
-        .zip(&calibration.row_fold)
-        .map(|((raw, mask), &fold)| calibration.of(fold).apply(raw, mask))
-        .collect();
+    let identity = SimpCalibration::default();
     let uncalibrated: Vec<SimpOutput> = raw
         .iter()
-        .zip(&masks)
-        .map(|(raw, mask)| SimpCalibration::default().apply(raw, mask))
+        .zip(&simp_rows)
+        .map(|(raw, r)| identity.apply(raw.clone(), &r.mask))
         .collect();
     let simp_uncalibrated = simp_metrics(&simp_rows, &uncalibrated, None, &opts.sampler);
-    let out_of_distribution = models.manifest.training_ranges.as_ref().map(|r| {
-        let mut per: BTreeMap<String, u64> = BTreeMap::new();
-        let mut rows = 0;
-        for row in &simp_rows {
-            let f = r.flag(&row.features);
-            rows += !f.is_empty() as u64;
-            for x in f {
-                *per.entry(x.feature).or_default() += 1;
-            }
-        }
-        (rows, per)
-    });
     drop(uncalibrated);
+    let simp_out: Vec<SimpOutput> = raw
+        .into_iter()
+        .zip(&simp_rows)
+        .zip(&calibration.row_fold)
+        .map(|((raw, r), &fold)| calibration.of(fold).apply(raw, &r.mask))
+        .collect();
+    let out_of_distribution = models
+        .manifest
+        .training_ranges
+        .as_ref()
+        .map(|ranges| count_out_of_distribution(ranges, &simp_rows));
     let prior = training_prior(&models);
     let simp = simp_metrics(&simp_rows, &simp_out, prior.as_ref(), &opts.sampler);
 
@@ -1095,6 +1073,53 @@ pub fn evaluate(prepared: &Path, models: Arc<ModelSet>, opts: &EvalOptions) -> R
     })
 }
 
+/// Whether the models were trained on the train split of this data's sources, so that its test
+/// split is held out; and whether on other sources as well. The split hashes each source's file
+/// name with the vehicle id, so data whose every source (same file, same road, same split rule)
+/// was among the models' training sources has its test split held out even if the models saw
+/// other sources too.
+fn trained_on(models: &ModelSet, summary: &PreparedSummary) -> (bool, bool) {
+    let training = models.manifest.extra.get("training");
+    let exactly = training
+        .and_then(|t| t.pointer("/data/sha256"))
+        .and_then(|v| v.as_str())
+        == Some(summary.data_sha256.as_str());
+    let trained_sources: Vec<(&str, &str)> = training
+        .and_then(|t| t.pointer("/data/sources"))
+        .and_then(|v| v.as_array())
+        .map(|a| {
+            a.iter()
+                .filter_map(|s| Some((s.get("sha256")?.as_str()?, s.get("road_sha256")?.as_str()?)))
+                .collect()
+        })
+        .unwrap_or_default();
+    let same_split = training.and_then(|t| t.pointer("/data/split")) == Some(&summary.split);
+    let these_sources = same_split
+        && summary
+            .sources
+            .iter()
+            .all(|s| trained_sources.contains(&(s.sha256.as_str(), s.road_sha256.as_str())));
+    let on_this = exactly || these_sources;
+    (on_this, on_this && !exactly)
+}
+
+/// Frames the service would flag out of distribution, and how often each feature was.
+fn count_out_of_distribution(
+    ranges: &TrainingRanges,
+    rows: &[SimpRow],
+) -> (u64, BTreeMap<String, u64>) {
+    let mut per: BTreeMap<String, u64> = BTreeMap::new();
+    let mut flagged = 0;
+    for row in rows {
+        let f = ranges.flag(&row.features);
+        flagged += !f.is_empty() as u64;
+        for x in f {
+            *per.entry(x.feature).or_default() += 1;
+        }
+    }
+    (flagged, per)
+}
+
 /// SIMP's raw output over many rows, in batches.
 fn predict_raw_chunked(
     models: &ModelSet,
@@ -1147,7 +1172,7 @@ impl CalibrationUse {
         }
         let mut row_fold = Vec::with_capacity(rows.len());
         for r in rows {
-            let (k, _) = spec.held_out(&r.source).ok_or_else(|| {
+            let k = spec.fold_of(&r.source).ok_or_else(|| {
                 bad_data(
                     &r.source,
                     "the SIMP calibration was fitted on this data, but this source is in none of \

@@ -351,8 +351,8 @@ pub fn markdown(r: &Report, scene_files: &[(String, String)]) -> String {
         "| SIMP without its calibration (ECE {:.3}; last 1.5 s: top area right {}, true area \
          sampled {}) | {:.3} | {:.3} |",
         u.ece,
-        f3((u.late_rows > 0).then(|| u.late_top_hits as f64 / u.late_rows as f64)),
-        f3((u.late_rows > 0).then(|| u.late_true_sampled as f64 / u.late_rows as f64)),
+        f3(u.late_top_share()),
+        f3(u.late_sampled_share()),
         u.accuracy,
         u.brier
     );
@@ -391,16 +391,15 @@ pub fn markdown(r: &Report, scene_files: &[(String, String)]) -> String {
             }
         );
     }
-    let share = |k: u64| f3((m.late_rows > 0).then(|| k as f64 / m.late_rows as f64));
     let _ = writeln!(
         s,
         "Lane-change frames at most {LATE_S} s before the crossing ({} frames): top area right \
          {}, true area sampled (weight >= {}) {}. TTLC RMSE of lane-change frames at most \
          {TTLC_RMSE_S} s before the crossing: {} s ({} frames).\n",
         m.late_rows,
-        share(m.late_top_hits),
+        f3(m.late_top_share()),
         m.min_weight,
-        share(m.late_true_sampled),
+        f3(m.late_sampled_share()),
         f2(m.ttlc_recent.rmse()),
         m.ttlc_recent.n
     );
