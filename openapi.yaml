@@ -12,9 +12,22 @@ info:
     is longitudinal (m along the direction of travel) and is the vehicle's FRONT centre, as
     NGSIM `Local_Y`. Lanes count from 1 at the left. Trajectory point k is at t = (k + 1) * dt.
 
-    Errors: every 4xx/5xx body is an `Error`. 400 malformed JSON; 413 body too large; 422 a
-    field is wrong or over a limit (the body names the field); 503 not ready, overloaded or past
-    the deadline (with `Retry-After`).
+    Errors: every 4xx/5xx body is an `Error`. 400 malformed JSON or an unreadable body; 401
+    missing bearer token (only when the server is given one); 408 body not received within the
+    body timeout; 413 body too large; 415 not `application/json`; 422 a field is wrong, the scene
+    contradicts itself, or the request is over a limit (the body names the field, and for the
+    cost and response-size limits what to reduce); 503 not ready, overloaded, over the compute
+    budget or past the deadline (with `Retry-After`). Messages are cut at 512 bytes.
+
+    Admission: the body is read first (within the body timeout), then validated, then the
+    request takes a concurrency slot and its share of the compute budget; either refusal is
+    immediate. A request past its deadline, or whose client disconnects, is cancelled: its
+    workers stop within a roll-out step. `GET /model` lists every limit in force.
+
+    Security: the default bind is 0.0.0.0 (for a container's port mapping); beside a planner on
+    one host bind 127.0.0.1, or put a proxy in front. With `--api-token` / `SCENECAST_API_TOKEN`,
+    `/predict` and `/model` require `Authorization: Bearer <token>`; probes and `/metrics` stay
+    open.
 paths:
   /predict:
     post:
@@ -31,7 +44,10 @@ paths:
             application/json:
               schema: { $ref: '#/components/schemas/PredictResponse' }
         '400': { $ref: '#/components/responses/Error' }
+        '401': { $ref: '#/components/responses/Error' }
+        '408': { $ref: '#/components/responses/Error' }
         '413': { $ref: '#/components/responses/Error' }
+        '415': { $ref: '#/components/responses/Error' }
         '422': { $ref: '#/components/responses/Error' }
         '503': { $ref: '#/components/responses/Unavailable' }
   /healthz:
@@ -64,7 +80,7 @@ paths:
                   status: { const: ready }
                   model_version: { type: string }
         '503':
-          description: Loading, or failed to load.
+          description: Loading, failed to load, or draining after SIGTERM.
           content:
             application/json:
               schema:
@@ -72,7 +88,7 @@ paths:
                 additionalProperties: false
                 required: [status]
                 properties:
-                  status: { enum: [loading, failed] }
+                  status: { enum: [loading, failed, draining] }
                   error: { type: string }
   /metrics:
     get:
@@ -82,7 +98,13 @@ paths:
         scenecast_requests_in_flight, scenecast_samples_total{model},
         scenecast_redraws_total{model,kind=step|trajectory}, scenecast_decoder_calls_total{model},
         scenecast_response_bytes and scenecast_response_encode_seconds (histograms),
-        scenecast_model_info{version}. Redraw rate per motion model =
+        scenecast_model_info{version}, scenecast_http_responses_total{status} (every route,
+        404/405 included), scenecast_unavailable_total{cause} (each 503 by error kind:
+        overloaded, over_budget, deadline_exceeded, not_ready),
+        scenecast_connection_errors_total{kind=header_timeout|headers_too_large|bad_request|incomplete|io|accept}
+        (protocol-level refusals such as 431 and 400 that never reach a route),
+        scenecast_connections_open, scenecast_out_of_distribution_targets_total and
+        scenecast_out_of_distribution_inputs_total{feature}. Redraw rate per motion model =
         rate(scenecast_redraws_total) / rate(scenecast_samples_total).
       responses:
         '200':
@@ -99,6 +121,7 @@ paths:
           content:
             application/json:
               schema: { $ref: '#/components/schemas/ModelInfo' }
+        '401': { $ref: '#/components/responses/Error' }
         '503': { $ref: '#/components/responses/Unavailable' }
   /openapi.yaml:
     get:
@@ -117,7 +140,7 @@ components:
         application/json:
           schema: { $ref: '#/components/schemas/Error' }
     Unavailable:
-      description: Not ready, overloaded, or past the deadline. Retry after the given seconds.
+      description: Not ready, overloaded, over the compute budget, or past the deadline. Retry after the given seconds.
       headers:
         Retry-After:
           schema: { type: integer }
@@ -136,8 +159,9 @@ components:
           required: [kind, message]
           properties:
             kind:
-              enum: [malformed_json, invalid_field, limit_exceeded, payload_too_large, overloaded, data,
-                     deadline_exceeded, not_ready, model, inference, io]
+              enum: [malformed_json, bad_body, body_timeout, unsupported_media_type, unauthorized,
+                     invalid_field, limit_exceeded, payload_too_large, overloaded, over_budget, data,
+                     deadline_exceeded, cancelled, not_ready, model, inference, io]
             message: { type: string }
             field:
               type: string
@@ -150,12 +174,12 @@ components:
         id: { type: integer, minimum: 0, description: 'Unique within the scene.' }
         x: { type: number, description: 'Lateral centre (m); within 1 m of the road.' }
         y: { type: number, description: 'Longitudinal front position (m), |y| <= 1e6.' }
-        speed: { type: number, minimum: 0, maximum: 90 }
+        speed: { type: number, minimum: -0.5, maximum: 90, description: 'm/s; down to -0.5 (tracker noise on a stopped vehicle) is taken as 0.' }
         lateral_velocity: { type: number, default: 0, minimum: -10, maximum: 10 }
         acceleration: { type: number, default: 0, minimum: -20, maximum: 20 }
         length: { type: number, default: 4.5, minimum: 0.5, maximum: 40 }
         width: { type: number, default: 1.8, minimum: 0.3, maximum: 5 }
-        lane: { type: [integer, 'null'], minimum: 1, description: 'Derived from x when absent.' }
+        lane: { type: [integer, 'null'], minimum: 1, description: 'Derived from x when absent. When given, x must lie within the lane or at most 1 m outside its markings (a lane change straddles the marking); otherwise 422.' }
     Scene:
       type: object
       additionalProperties: false
@@ -171,7 +195,7 @@ components:
               minItems: 2
               maxItems: 13
               items: { type: number }
-              description: Left road edge, every lane marking, right road edge (m), strictly increasing by >= 1 m.
+              description: Left road edge, every lane marking, right road edge (m); every lane between 2 and 6 m wide. Two vehicles in one place (centres closer laterally than half the narrower width, sharing more than half the shorter length) are refused with 422.
         vehicles:
           type: array
           minItems: 1
@@ -191,10 +215,10 @@ components:
           type: object
           additionalProperties: false
           properties:
-            max_accel: { type: number, default: 4 }
-            max_decel: { type: number, default: 8 }
-            max_lateral_speed: { type: number, default: 3 }
-            max_lateral_accel: { type: number, default: 4, description: 'Largest change of lateral speed per second (m/s^2) a decoder step may make.' }
+            max_accel: { type: number, default: 4, exclusiveMinimum: 0, maximum: 20 }
+            max_decel: { type: number, default: 8, exclusiveMinimum: 0, maximum: 20 }
+            max_lateral_speed: { type: number, default: 3, exclusiveMinimum: 0, maximum: 10 }
+            max_lateral_accel: { type: number, default: 4, exclusiveMinimum: 0, maximum: 20, description: 'Largest change of lateral speed per second (m/s^2) a decoder step may make.' }
     OutputOptions:
       type: object
       additionalProperties: false
@@ -220,7 +244,7 @@ components:
           description: Vehicle ids to predict; every vehicle when absent.
         samples: { type: integer, minimum: 1, maximum: 1024, default: 128, description: 'N_s per target.' }
         horizon: { type: number, minimum: 0.1, maximum: 8, default: 4, description: 'Seconds.' }
-        seed: { type: [integer, 'null'], minimum: 0, description: 'Same seed, same response. Random (and reported) when absent.' }
+        seed: { type: [integer, 'null'], minimum: 0, description: 'Same seed, same response. Random (and reported) when absent; a server-chosen seed is below 2^53, so a client reading numbers as doubles can send it back. Seeds of your own above 2^53 - 1 work but do not survive such clients.' }
         sampler: { $ref: '#/components/schemas/SamplerOptions' }
         output: { $ref: '#/components/schemas/OutputOptions' }
     Redraws:
@@ -383,7 +407,7 @@ components:
         limits:
           type: object
           additionalProperties: false
-          required: [max_body_bytes, max_vehicles, max_lanes, max_targets, max_samples, max_horizon, max_concurrent, deadline_ms]
+          required: [max_body_bytes, max_vehicles, max_lanes, max_targets, max_samples, max_horizon, max_request_rows, max_response_bytes, compute_budget_rows, max_concurrent, deadline_ms, body_timeout_ms, header_timeout_ms]
           properties:
             max_body_bytes: { type: integer }
             max_vehicles: { type: integer }
@@ -391,5 +415,10 @@ components:
             max_targets: { type: integer }
             max_samples: { type: integer }
             max_horizon: { type: number }
+            max_request_rows: { type: integer, description: 'Most decoder rows a request may cost in the worst case: targets x samples x horizon steps x 2 x (1 + max_sample_redraws) x (1 + max_step_redraws); more is 422.' }
+            max_response_bytes: { type: integer, description: 'Largest response a request may ask for (estimated at admission from the output options); more is 422.' }
+            compute_budget_rows: { type: integer, description: 'Decoder rows without redraws (targets x samples x steps) all admitted requests may hold at once; a request that does not fit now gets 503 over_budget.' }
             max_concurrent: { type: integer }
             deadline_ms: { type: integer }
+            body_timeout_ms: { type: integer }
+            header_timeout_ms: { type: integer }

@@ -18,6 +18,10 @@ pub struct RequestLimits {
     pub max_samples: usize,
     /// Longest horizon (s).
     pub max_horizon: f64,
+    /// Most decoder rows a request may cost in the worst case ([`ValidRequest::worst_case_rows`]).
+    pub max_request_rows: u64,
+    /// Largest response body a request may ask for ([`ValidRequest::estimated_response_bytes`]).
+    pub max_response_bytes: u64,
 }
 
 impl Default for RequestLimits {
@@ -27,9 +31,24 @@ impl Default for RequestLimits {
             max_targets: 32,
             max_samples: 1024,
             max_horizon: 8.0,
+            max_request_rows: DEFAULT_MAX_REQUEST_ROWS,
+            max_response_bytes: DEFAULT_MAX_RESPONSE_BYTES,
         }
     }
 }
+
+/// Default of [`RequestLimits::max_request_rows`]: 32 targets x 256 samples x 4 s with the
+/// default redraw bounds fit (43 M); 32 x 1,024 x 8 s do not (346 M). Actual cost is a small
+/// fraction of the bound (redraws are rare), docs/reliability.md.
+pub const DEFAULT_MAX_REQUEST_ROWS: u64 = 50_000_000;
+
+/// Default of [`RequestLimits::max_response_bytes`] (32 MiB): 16 targets x 1,024 samples x 4 s
+/// with every field fit, 32 targets x 1,024 x 8 s (about 124 MB) do not.
+pub const DEFAULT_MAX_RESPONSE_BYTES: u64 = 32 << 20;
+
+/// Seeds the server draws stay below 2^53, so a client that reads JSON numbers as doubles
+/// (JavaScript) can send them back unchanged.
+pub const MAX_SERVER_SEED: u64 = (1 << 53) - 1;
 
 /// Which per-step fields a returned trajectory carries.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -262,6 +281,13 @@ impl PredictRequest {
                 return Err(Error::field(field, reason));
             }
         }
+        let a = s.limits.max_lateral_accel;
+        if !(a.is_finite() && a > 0.0 && a <= 20.0) {
+            return Err(Error::field(
+                "sampler.limits.max_lateral_accel",
+                "must be in (0, 20] m/s^2",
+            ));
+        }
         let l = s.limits.max_lateral_speed;
         if !(l.is_finite() && l > 0.0 && l <= 10.0) {
             return Err(Error::field(
@@ -275,15 +301,77 @@ impl PredictRequest {
                 format!("must be between 0 and {MAX_DECIMALS}"),
             ));
         }
-        Ok(ValidRequest {
+        let valid = ValidRequest {
             scene,
             targets,
             samples: self.samples,
             horizon_steps: (self.horizon * crate::sampler::SAMPLING_RATE_HZ).round() as usize,
-            seed: self.seed.unwrap_or_else(rand::random),
+            seed: self
+                .seed
+                .unwrap_or_else(|| rand::random::<u64>() & MAX_SERVER_SEED),
             sampler: self.sampler,
             output: self.output,
-        })
+        };
+        let rows = valid.worst_case_rows();
+        if rows > limits.max_request_rows {
+            return Err(Error::limit(
+                "samples",
+                format!(
+                    "this request may cost up to {rows} decoder rows (targets x samples x horizon steps x 2 x (1 + sampler.max_sample_redraws) x (1 + sampler.max_step_redraws)), over the limit of {}: ask for fewer samples, targets or seconds of horizon, or lower the redraw bounds",
+                    limits.max_request_rows
+                ),
+            ));
+        }
+        let bytes = valid.estimated_response_bytes();
+        if bytes > limits.max_response_bytes {
+            return Err(Error::limit(
+                "output",
+                format!(
+                    "the response would be about {:.1} MB, over the limit of {:.1} MB: return fewer trajectories (output.samples_per_area), fewer fields (output.fields, output.include_reference), fewer digits (output.decimals), or ask for fewer samples, targets or seconds of horizon",
+                    bytes as f64 / 1e6,
+                    limits.max_response_bytes as f64 / 1e6
+                ),
+            ));
+        }
+        Ok(valid)
+    }
+}
+
+impl ValidRequest {
+    /// Decoder rows without any redraw: one per sample and step (a pass after its insertion
+    /// costs two). What the workers really do, give or take the redraws.
+    pub fn nominal_rows(&self) -> u64 {
+        self.targets.len() as u64 * self.samples as u64 * self.horizon_steps as u64
+    }
+
+    /// An upper bound on the decoder rows this request can cost: every row of every step
+    /// redrawn `max_step_redraws` times and every sample redrawn whole `max_sample_redraws`
+    /// times, two rows per step (a pass after insertion). Checked at admission.
+    pub fn worst_case_rows(&self) -> u64 {
+        let per = 2
+            * (1 + self.sampler.max_sample_redraws as u64)
+            * (1 + self.sampler.max_step_redraws as u64);
+        self.nominal_rows().saturating_mul(per)
+    }
+
+    /// A generous estimate of the encoded response's size (bytes), from what the output
+    /// options ask for; checked at admission so that no work is spent on an answer too large
+    /// to send.
+    pub fn estimated_response_bytes(&self) -> u64 {
+        let steps = self.horizon_steps as u64;
+        let o = &self.output;
+        // "-123.4567," with the asked-for decimals; the shortest f32 form otherwise.
+        let per_number = o.decimals.map_or(12, |d| d as u64 + 6);
+        let tracks = 1 + o.include_reference as u64;
+        let per_sample = 80 + o.fields.len() as u64 * steps * per_number * tracks;
+        let returned = match o.samples_per_area {
+            None => self.samples as u64,
+            Some(k) => (k as u64 * crate::areas::N_AREAS as u64).min(self.samples as u64),
+        };
+        // Reference, TTLC and destination mixtures, the 2-D GMM, redraw counters.
+        let per_area = 1500 + if o.summaries { steps * 7 * 13 } else { 0 };
+        let per_target = 300 + crate::areas::N_AREAS as u64 * per_area + returned * per_sample;
+        400 + self.targets.len() as u64 * per_target
     }
 }
 

@@ -38,12 +38,35 @@ pub enum Error {
         /// The limit in bytes.
         limit: usize,
     },
+    /// The body could not be read (a malformed chunk, a connection closed before its end).
+    #[error("cannot read the request body: {0}")]
+    BadBody(String),
+    /// The body did not arrive within the body timeout.
+    #[error("request body not received within {0} ms")]
+    BodyTimeout(u64),
+    /// The body is not declared as JSON.
+    #[error("content type must be application/json, got `{0}`")]
+    UnsupportedMediaType(String),
+    /// A bearer token is configured and the request does not carry it.
+    #[error("missing or wrong bearer token")]
+    Unauthorized,
+    /// The admitted requests already hold the compute budget.
+    #[error("server busy: {rows} decoder rows do not fit in the compute budget of {budget} now")]
+    OverBudget {
+        /// The request's nominal decoder rows.
+        rows: u64,
+        /// The budget over all admitted requests.
+        budget: u64,
+    },
     /// Bounded concurrency is saturated; the caller should retry after a short wait.
     #[error("server busy: {0} requests in flight")]
     Overloaded(usize),
     /// The request did not finish within the configured deadline.
     #[error("request exceeded its deadline of {0} ms")]
     DeadlineExceeded(u64),
+    /// The computation was stopped: its deadline passed or its client went away.
+    #[error("computation cancelled")]
+    Cancelled,
     /// Models are not loaded yet (or failed to load).
     #[error("models not ready")]
     NotReady,
@@ -108,8 +131,14 @@ impl Error {
             Error::InvalidField { .. } => "invalid_field",
             Error::LimitExceeded { .. } => "limit_exceeded",
             Error::PayloadTooLarge { .. } => "payload_too_large",
+            Error::BadBody(_) => "bad_body",
+            Error::BodyTimeout(_) => "body_timeout",
+            Error::UnsupportedMediaType(_) => "unsupported_media_type",
+            Error::Unauthorized => "unauthorized",
+            Error::OverBudget { .. } => "over_budget",
             Error::Overloaded(_) => "overloaded",
             Error::DeadlineExceeded(_) => "deadline_exceeded",
+            Error::Cancelled => "cancelled",
             Error::NotReady => "not_ready",
             Error::Model(_) => "model",
             Error::Inference(_) => "inference",

@@ -11,6 +11,7 @@
 
 pub mod api;
 pub mod areas;
+pub mod cancel;
 pub mod cvae;
 pub mod data;
 pub mod error;

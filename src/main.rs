@@ -181,7 +181,10 @@ fn main() -> anyhow::Result<()> {
             let rt = tokio::runtime::Builder::new_multi_thread()
                 .enable_all()
                 .build()?;
-            rt.block_on(server::serve(args))
+            let served = rt.block_on(server::serve(args));
+            // Cancelled computations stop within a roll-out step; never wait on one for long.
+            rt.shutdown_timeout(std::time::Duration::from_secs(1));
+            served
         }
         Command::Predict {
             request,

@@ -6,6 +6,7 @@ use crate::api::{
     TargetPrediction, Track, ValidRequest,
 };
 use crate::areas::{self, Agent, InsertionArea, MotionModel, N_AREAS, Neighbours};
+use crate::cancel::Cancel;
 use crate::error::{Error, Result};
 use crate::features::{self, SCHEMA_VERSION};
 use crate::models::ModelSet;
@@ -55,6 +56,12 @@ impl Predictor {
 
     /// Predicts every target of a validated request.
     pub fn predict(&self, req: &ValidRequest) -> Result<PredictResponse> {
+        self.predict_until(req, &Cancel::never())
+    }
+
+    /// [`Predictor::predict`] that stops with `Error::Cancelled` soon after `cancel` is raised:
+    /// no worker starts a job, and running jobs stop at their next roll-out step.
+    pub fn predict_until(&self, req: &ValidRequest, cancel: &Cancel) -> Result<PredictResponse> {
         let started = Instant::now();
         let scene = &req.scene;
         // Areas and features for every target, then one batched SIMP call.
@@ -170,13 +177,19 @@ impl Predictor {
                 .collect();
             // The response parts made of the samples are built here, on the worker, so that
             // they are balanced with the sampling rather than left to a serial tail.
-            Ok(sampler::sample_group(&group_tasks, decoders, &req.sampler)?
-                .iter()
-                .map(|s| sampled_area(Some(s), &req.output))
-                .collect())
+            Ok(
+                sampler::sample_group(&group_tasks, decoders, &req.sampler, cancel)?
+                    .iter()
+                    .map(|s| sampled_area(Some(s), &req.output))
+                    .collect(),
+            )
         };
         let drain = || {
             while let Some(job) = jobs.get(next.fetch_add(1, Ordering::Relaxed)) {
+                if cancel.is_cancelled() {
+                    // Leave the slots empty; the caller reports the cancellation.
+                    return;
+                }
                 match *job {
                     Job::Group(g) => {
                         let r = run_group(&groups[g]);
@@ -200,6 +213,7 @@ impl Predictor {
                 s.spawn(|_| drain());
             }
         });
+        cancel.check()?;
         let stopped = || Error::Inference("a sampling worker stopped".into());
         let mut sampled: Vec<Vec<Option<SampledArea>>> = plans
             .iter()

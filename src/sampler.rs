@@ -15,6 +15,7 @@
 //! so results do not depend on how tasks are spread over worker threads.
 
 use crate::areas::{Agent, InsertionArea, LaneGeometry, MotionModel, NEIGHBOUR_RANGE_M};
+use crate::cancel::Cancel;
 use crate::cvae::{Decoder, DecoderSession};
 use crate::error::Result;
 use crate::features::{self, JointState, N_ACTION, Observed, VehicleState};
@@ -410,6 +411,7 @@ impl Batch {
         runs: &mut [TaskRun],
         t_now: f64,
         opts: &SamplerOptions,
+        cancel: &Cancel,
     ) -> Result<()> {
         let model = decoder.kind();
         let layout = decoder.layout();
@@ -476,6 +478,7 @@ impl Batch {
         }
         let mut attempt = 0;
         while !self.bad.is_empty() && attempt < opts.max_step_redraws {
+            cancel.check()?;
             attempt += 1;
             // The same conditions with fresh z.
             self.again.clear();
@@ -523,19 +526,22 @@ pub fn sample_area(
     task: &AreaTask<'_>,
     decoders: Decoders<'_>,
     opts: &SamplerOptions,
+    cancel: &Cancel,
 ) -> Result<AreaSamples> {
-    let mut out = sample_group(std::slice::from_ref(task), decoders, opts)?;
+    let mut out = sample_group(std::slice::from_ref(task), decoders, opts, cancel)?;
     Ok(out.pop().unwrap_or_default())
 }
 
 /// Runs Algorithm 1 for several areas that share a motion model, in lockstep: at every step
 /// the rows of all their samples go through each decoder in one call. Each task keeps its own
 /// random stream and draws in the same order as it would alone, so the result of a task does
-/// not depend on which tasks share its group.
+/// not depend on which tasks share its group. Stops with `Error::Cancelled` within a step once
+/// `cancel` is raised.
 pub fn sample_group(
     tasks: &[AreaTask<'_>],
     decoders: Decoders<'_>,
     opts: &SamplerOptions,
+    cancel: &Cancel,
 ) -> Result<Vec<AreaSamples>> {
     let model = decoders.area.kind();
     let is_keep = model == MotionModel::Keep;
@@ -616,6 +622,7 @@ pub fn sample_group(
             .max()
             .unwrap_or(0);
         for j in 0..max_steps {
+            cancel.check()?;
             let t_now = j as f64 * DT;
             change.rows.clear();
             follow.rows.clear();
@@ -637,11 +644,18 @@ pub fn sample_group(
                 }
             }
             if !change.rows.is_empty() {
-                change.run(decoders.area, &mut area_session, &mut runs, t_now, opts)?;
+                change.run(
+                    decoders.area,
+                    &mut area_session,
+                    &mut runs,
+                    t_now,
+                    opts,
+                    cancel,
+                )?;
             }
             if !follow.rows.is_empty() {
                 let session = keep_session.as_mut().unwrap_or(&mut area_session);
-                follow.run(decoders.keep, session, &mut runs, t_now, opts)?;
+                follow.run(decoders.keep, session, &mut runs, t_now, opts, cancel)?;
             }
             for batch in [&change, &follow] {
                 for (k, &(t, i, role)) in batch.rows.iter().enumerate() {

@@ -285,10 +285,25 @@ impl Scene {
             ));
         }
         let road = Road::new(input.road.lane_markings)?;
+        for (i, w) in road.markings().windows(2).enumerate() {
+            let width = w[1] - w[0];
+            if !LANE_WIDTH_M.contains(&width) {
+                return Err(Error::field(
+                    format!("scene.road.lane_markings[{}]", i + 1),
+                    format!(
+                        "lane {} is {width:.3} m wide; lane widths must be between {} and {} m",
+                        i + 1,
+                        LANE_WIDTH_M.start(),
+                        LANE_WIDTH_M.end()
+                    ),
+                ));
+            }
+        }
         let mut vehicles = Vec::with_capacity(input.vehicles.len());
         for (i, v) in input.vehicles.into_iter().enumerate() {
             vehicles.push(validate_vehicle(&road, i, v)?);
         }
+        check_overlaps(&vehicles)?;
         Scene::new(road, vehicles)
     }
 
@@ -321,9 +336,14 @@ fn validate_vehicle(road: &Road, i: usize, v: VehicleInput) -> Result<Vehicle> {
     if v.y.abs() > 1.0e6 {
         return Err(Error::field(f("y"), "must lie within 1e6 m of the origin"));
     }
-    if !(0.0..=90.0).contains(&v.speed) {
-        return Err(Error::field(f("speed"), "must be between 0 and 90 m/s"));
+    if !(-TRACKER_NOISE_SPEED..=90.0).contains(&v.speed) {
+        return Err(Error::field(
+            f("speed"),
+            format!("must be between -{TRACKER_NOISE_SPEED} (taken as 0) and 90 m/s"),
+        ));
     }
+    // A stopped vehicle's tracker reports small negative speeds; they mean standing still.
+    let speed = v.speed.max(0.0);
     if v.lateral_velocity.abs() > 10.0 {
         return Err(Error::field(
             f("lateral_velocity"),
@@ -333,7 +353,7 @@ fn validate_vehicle(road: &Road, i: usize, v: VehicleInput) -> Result<Vehicle> {
     if v.acceleration.abs() > 20.0 {
         return Err(Error::field(f("acceleration"), "must be within +-20 m/s^2"));
     }
-    if !(0.5..=40.0).contains(&v.length) {
+    if !(0.5..=MAX_LENGTH_M).contains(&v.length) {
         return Err(Error::field(f("length"), "must be between 0.5 and 40 m"));
     }
     if !(0.3..=5.0).contains(&v.width) {
@@ -358,14 +378,28 @@ fn validate_vehicle(road: &Road, i: usize, v: VehicleInput) -> Result<Vehicle> {
                 format!("lane {l} does not exist (road has {} lanes)", road.lanes()),
             ));
         }
-        Some(l) => l,
+        Some(l) => {
+            // A vehicle straddling a marking may be given either lane; one whose centre is
+            // further than LANE_TOLERANCE_M outside its lane contradicts its position.
+            let (left, right) = (road.markings()[l as usize - 1], road.markings()[l as usize]);
+            if v.x < left - LANE_TOLERANCE_M || v.x > right + LANE_TOLERANCE_M {
+                return Err(Error::field(
+                    f("lane"),
+                    format!(
+                        "vehicle {} is given lane {l} ([{left}, {right}] m) but its x = {} m lies in lane {lane_of_x}",
+                        v.id, v.x
+                    ),
+                ));
+            }
+            l
+        }
         None => lane_of_x,
     };
     Ok(Vehicle {
         id: v.id,
         x: v.x,
         y: v.y,
-        speed: v.speed,
+        speed,
         lateral_velocity: v.lateral_velocity,
         acceleration: v.acceleration,
         length: v.length,
@@ -373,6 +407,50 @@ fn validate_vehicle(road: &Road, i: usize, v: VehicleInput) -> Result<Vehicle> {
         lane,
     })
 }
+
+/// Lane widths a request may describe (m); outside this the geometry is not a highway's.
+pub const LANE_WIDTH_M: std::ops::RangeInclusive<f64> = 2.0..=6.0;
+
+/// How far (m) a vehicle's centre may lie outside the lane it is given (a lane change in
+/// progress straddles the marking).
+pub const LANE_TOLERANCE_M: f64 = 1.0;
+
+/// Negative speeds down to this (m/s) are tracker noise on a stopped vehicle, taken as 0.
+pub const TRACKER_NOISE_SPEED: f64 = 0.5;
+
+/// Two vehicles are refused as overlapping when their centres are closer laterally than half
+/// the narrower width and their footprints share more than half the shorter length: tracker
+/// boxes that touch or overlap slightly pass, two vehicles in one place do not.
+fn check_overlaps(vehicles: &[Vehicle]) -> Result<()> {
+    let mut order: Vec<usize> = (0..vehicles.len()).collect();
+    order.sort_by(|&a, &b| vehicles[a].y.total_cmp(&vehicles[b].y));
+    for (k, &i) in order.iter().enumerate() {
+        let a = &vehicles[i];
+        for &j in &order[k + 1..] {
+            let b = &vehicles[j];
+            // Sorted by front position: once b's rear is ahead of a's front, so is every later one.
+            if b.y - MAX_LENGTH_M > a.y {
+                break;
+            }
+            let lateral = (a.x - b.x).abs() < 0.5 * a.width.min(b.width);
+            let shared = a.y.min(b.y) - (a.y - a.length).max(b.y - b.length);
+            if lateral && shared > 0.5 * a.length.min(b.length) {
+                let (first, second) = (i.min(j), i.max(j));
+                return Err(Error::field(
+                    format!("scene.vehicles[{second}]"),
+                    format!(
+                        "vehicle {} overlaps vehicle {} (scene.vehicles[{first}]): {shared:.2} m of their lengths share one place",
+                        vehicles[second].id, vehicles[first].id
+                    ),
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The longest vehicle a scene may hold (m); bounds the overlap search.
+const MAX_LENGTH_M: f64 = 40.0;
 
 #[cfg(test)]
 mod tests {

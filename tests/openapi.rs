@@ -88,6 +88,40 @@ async fn responses_match_the_spec_and_every_documented_status_is_exercised() {
     record("/openapi.yaml", "get", status, None);
     s.stop().await.unwrap();
 
+    // A token, a short body timeout: 401, 408 and 415.
+    let guarded = TestServer::start_with(
+        |a| {
+            a.api_token = Some("t0k3n".into());
+            a.body_timeout_ms = 300;
+        },
+        true,
+    )
+    .await;
+    let (status, _, body) = guarded.post_raw("{}").await;
+    record("/predict", "post", status, Some(&body));
+    let (status, text) = guarded.get("/model").await;
+    record(
+        "/model",
+        "get",
+        status,
+        Some(&serde_json::from_str(&text).unwrap()),
+    );
+    let r = guarded
+        .client
+        .post(format!("{}/predict", guarded.base))
+        .bearer_auth("t0k3n")
+        .header("content-type", "text/plain")
+        .body("{}")
+        .send()
+        .await
+        .unwrap();
+    let status = r.status().as_u16();
+    record("/predict", "post", status, Some(&r.json().await.unwrap()));
+    // A body that never arrives: one byte of a declared 100, then silence.
+    let (status, body) = stalled_body(&guarded.base).await;
+    record("/predict", "post", status, Some(&body));
+    guarded.stop().await.unwrap();
+
     // Not ready: 503 from /readyz, /predict and /model.
     let down = TestServer::start_with(|a| a.models = "/nonexistent".into(), false).await;
     tokio::time::sleep(std::time::Duration::from_millis(200)).await;
@@ -130,4 +164,41 @@ async fn responses_match_the_spec_and_every_documented_status_is_exercised() {
         undocumented.is_empty(),
         "returned but not documented: {undocumented:?}"
     );
+}
+
+/// Posts headers and one byte of a 100-byte body on a raw connection, then waits for the
+/// server's answer; returns its status and JSON body.
+async fn stalled_body(base: &str) -> (u16, Value) {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let mut c = tokio::net::TcpStream::connect(base.trim_start_matches("http://"))
+        .await
+        .unwrap();
+    c.write_all(b"POST /predict HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer t0k3n\r\nContent-Type: application/json\r\nContent-Length: 100\r\n\r\n{")
+        .await
+        .unwrap();
+    let mut out = Vec::new();
+    let mut buf = [0u8; 4096];
+    // The server closes the connection after its 408.
+    while let Ok(Ok(n)) =
+        tokio::time::timeout(std::time::Duration::from_secs(10), c.read(&mut buf)).await
+    {
+        if n == 0 {
+            break;
+        }
+        out.extend_from_slice(&buf[..n]);
+        if let Some(v) = json_after_headers(&out) {
+            let status = String::from_utf8_lossy(&out[9..12]).parse().unwrap();
+            return (status, v);
+        }
+    }
+    panic!(
+        "no answer to a stalled body: {}",
+        String::from_utf8_lossy(&out)
+    );
+}
+
+fn json_after_headers(raw: &[u8]) -> Option<Value> {
+    let text = std::str::from_utf8(raw).ok()?;
+    let (_, body) = text.split_once("\r\n\r\n")?;
+    serde_json::from_str(body).ok()
 }

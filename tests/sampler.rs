@@ -7,6 +7,7 @@
 mod common;
 
 use scenecast::areas::{self, Agent, Area, MotionModel, Neighbours};
+use scenecast::cancel::Cancel;
 use scenecast::gmm::{Component2, Gmm2};
 use scenecast::models::ModelSet;
 use scenecast::sampler::{AreaSamples, AreaTask, Decoders, SamplerOptions, sample_group};
@@ -53,7 +54,9 @@ fn run(
         area: models.decoder(area.model()).unwrap(),
         keep: models.decoder(MotionModel::Keep).unwrap(),
     };
-    sample_group(&[task], decoders, opts).unwrap().remove(0)
+    sample_group(&[task], decoders, opts, &Cancel::never())
+        .unwrap()
+        .remove(0)
 }
 
 /// Only the final-state check may redraw: no kinematic limits.

@@ -459,6 +459,7 @@ async fn overload_gets_a_fast_503_and_deadline_is_enforced() {
     let slow_body = serde_json::to_vec(&slow).unwrap();
     let first = tokio::spawn(async move {
         c.post(url)
+            .header("content-type", "application/json")
             .body(slow_body)
             .send()
             .await
@@ -516,6 +517,7 @@ async fn graceful_shutdown_finishes_in_flight_requests() {
     let url = format!("{}/predict", s.base);
     let inflight = tokio::spawn(async move {
         c.post(url)
+            .header("content-type", "application/json")
             .body(slow)
             .send()
             .await

@@ -26,6 +26,7 @@ pub mod report;
 
 use crate::api::{Field, OutputOptions, ValidRequest};
 use crate::areas::{Agent, Area, MotionModel, N_AREAS};
+use crate::cancel::Cancel;
 use crate::data::ekf::Estimators;
 use crate::data::events::{self, Event, EventKind, Inputs, Labelled, Traffic};
 use crate::data::{ngsim, road};
@@ -970,7 +971,8 @@ pub fn evaluate(prepared: &Path, models: Arc<ModelSet>, opts: &EvalOptions) -> R
                     }
                 })
                 .collect();
-            let out = sampler::sample_group(&area_tasks, decoders, &opts.sampler)?;
+            let out =
+                sampler::sample_group(&area_tasks, decoders, &opts.sampler, &Cancel::never())?;
             Ok(g.iter()
                 .zip(out)
                 .map(|(&(i, r), s)| ((i, r), score_case(&cases[i], &s, opts)))
