@@ -355,7 +355,8 @@ async fn error_messages_are_bounded() {
 #[tokio::test]
 async fn self_contradicting_scenes_are_refused() {
     let s = TestServer::start().await;
-    let cases: Vec<(Box<dyn Fn(&mut Value)>, &str)> = vec![
+    type Edit = Box<dyn Fn(&mut Value)>;
+    let cases: Vec<(Edit, &str)> = vec![
         (
             Box::new(|r| r["scene"]["vehicles"][0]["lane"] = json!(4)),
             "scene.vehicles[0].lane",
