@@ -239,9 +239,11 @@ components:
         scene: { $ref: '#/components/schemas/Scene' }
         targets:
           type: [array, 'null']
-          items: { type: integer }
+          items: { type: integer, minimum: 0 }
+          minItems: 1
           maxItems: 32
-          description: Vehicle ids to predict; every vehicle when absent.
+          uniqueItems: true
+          description: Vehicle ids to predict (each in the scene, once); every vehicle when absent.
         samples: { type: integer, minimum: 1, maximum: 1024, default: 128, description: 'N_s per target.' }
         horizon: { type: number, minimum: 0.1, maximum: 8, default: 4, description: 'Seconds.' }
         seed: { type: [integer, 'null'], minimum: 0, description: 'Same seed, same response. Random (and reported) when absent; a server-chosen seed is below 2^53, so a client reading numbers as doubles can send it back. Seeds of your own above 2^53 - 1 work but do not survive such clients.' }

@@ -157,6 +157,45 @@ async fn costly_requests_are_refused_or_stopped_at_the_deadline() {
     let _ = running.await;
 }
 
+/// A client that goes away stops its computation: the slot is free again within a few steps.
+#[tokio::test]
+async fn a_client_that_disconnects_cancels_its_work() {
+    let s = TestServer::start_with(
+        |a| {
+            a.max_concurrent = 1;
+            a.deadline_ms = 60_000;
+        },
+        true,
+    )
+    .await;
+    let body = serde_json::to_vec(&costly(64)).unwrap();
+    let mut c = TcpStream::connect(addr(&s)).await.unwrap();
+    let head = format!(
+        "POST /predict HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n",
+        body.len()
+    );
+    c.write_all(head.as_bytes()).await.unwrap();
+    c.write_all(&body).await.unwrap();
+    tokio::time::sleep(Duration::from_millis(400)).await;
+    // Still computing: the only slot is taken.
+    let (status, _) = s.post(&request(json!([1]), 8, 1)).await;
+    assert_eq!(status, 503);
+    drop(c);
+    let t0 = Instant::now();
+    loop {
+        let (status, _) = s.post(&request(json!([1]), 8, 1)).await;
+        if status == 200 {
+            break;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(5),
+            "the abandoned request kept its slot"
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    s.stop().await.unwrap();
+}
+
 /// Item 3: connections that never finish their headers are closed after the header timeout,
 /// and the connection cap holds however many arrive (the rest wait in the accept queue);
 /// normal clients get through once the stalled heads time out.
