@@ -586,3 +586,131 @@ async fn content_type_token_and_no_paths() {
     );
     s.stop().await.unwrap();
 }
+
+/// The compute budget: a request whose rows do not fit beside the admitted ones is refused at
+/// once with `over_budget`, not queued behind them.
+#[tokio::test]
+async fn the_compute_budget_refuses_what_does_not_fit() {
+    let s = TestServer::start_with(
+        |a| {
+            a.compute_budget_rows = 200_000;
+            a.workers = 1;
+        },
+        true,
+    )
+    .await;
+    // 16 targets x 256 samples x 40 steps = 164 k rows: most of the budget, for a while.
+    let targets: Vec<u64> = (100..116).collect();
+    let big = serde_json::to_vec(&json!({"scene": big_scene(16), "targets": targets, "samples": 256, "seed": 5, "output": {"samples_per_area": 0}})).unwrap();
+    let c = s.client.clone();
+    let url = format!("{}/predict", s.base);
+    let first = tokio::spawn(async move {
+        c.post(url)
+            .header("content-type", "application/json")
+            .body(big)
+            .send()
+            .await
+            .map(|r| r.status().as_u16())
+    });
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    // 4 targets x 256 x 40 = 41 k rows do not fit now.
+    let more = json!({"scene": big_scene(16), "targets": [100, 101, 102, 103], "samples": 256, "seed": 6, "output": {"samples_per_area": 0}});
+    let (status, v) = s.post(&more).await;
+    assert_eq!(status, 503, "{v}");
+    assert_eq!(v["error"]["kind"], "over_budget");
+    // A small one does.
+    let (status, v) = s.post(&request(json!([1]), 8, 1)).await;
+    assert_eq!(status, 200, "{v}");
+    assert_eq!(first.await.unwrap().unwrap(), 200);
+    // Once the big one is done, the refused one fits.
+    assert_eq!(s.post(&more).await.0, 200);
+    s.stop().await.unwrap();
+}
+
+/// Item 10: a flood of 503s is not a flood of ERROR lines (the real binary, its stderr read).
+#[tokio::test]
+async fn refusals_are_logged_sparingly_and_never_as_errors() {
+    let port = {
+        let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        l.local_addr().unwrap().port()
+    };
+    let child = std::process::Command::new(env!("CARGO_BIN_EXE_scenecast"))
+        .args(["serve", "--host", "127.0.0.1", "--port", &port.to_string()])
+        .arg("--models")
+        .arg(common::models_dir())
+        .args([
+            "--max-concurrent",
+            "1",
+            "--workers",
+            "1",
+            "--deadline-ms",
+            "60000",
+        ])
+        .env("RUST_LOG", "info")
+        .stderr(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let base = format!("http://127.0.0.1:{port}");
+    let client = reqwest::Client::new();
+    let mut ready = false;
+    for _ in 0..600 {
+        if client
+            .get(format!("{base}/readyz"))
+            .send()
+            .await
+            .is_ok_and(|r| r.status() == 200)
+        {
+            ready = true;
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    assert!(ready, "the server never became ready");
+    let targets: Vec<u64> = (100..132).collect();
+    let slow = serde_json::to_vec(&json!({"scene": big_scene(32), "targets": targets, "samples": 256, "seed": 5, "output": {"samples_per_area": 0}})).unwrap();
+    let c = client.clone();
+    let url = format!("{base}/predict");
+    let holder = tokio::spawn(async move {
+        c.post(url)
+            .header("content-type", "application/json")
+            .body(slow)
+            .send()
+            .await
+            .map(|r| r.status().as_u16())
+    });
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let body = serde_json::to_vec(&request(json!([1]), 8, 1)).unwrap();
+    let mut refused = 0;
+    for _ in 0..200 {
+        let r = client
+            .post(format!("{base}/predict"))
+            .header("content-type", "application/json")
+            .body(body.clone())
+            .send()
+            .await
+            .unwrap();
+        refused += (r.status() == 503) as usize;
+    }
+    assert!(
+        refused > 100,
+        "only {refused} refusals: the holder finished too soon"
+    );
+    assert_eq!(holder.await.unwrap().unwrap(), 200);
+    // SIGTERM, as an orchestrator sends it; then read what was logged.
+    let _ = std::process::Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status();
+    let out = child.wait_with_output().unwrap();
+    let log = String::from_utf8_lossy(&out.stderr);
+    let errors = log.lines().filter(|l| l.contains("ERROR")).count();
+    let warns = log
+        .lines()
+        .filter(|l| l.contains("WARN") && l.contains("request refused"))
+        .count();
+    assert_eq!(errors, 0, "{log}");
+    assert!(
+        (1..=30).contains(&warns),
+        "{warns} WARN lines for {refused} refusals:\n{log}"
+    );
+}

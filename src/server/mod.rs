@@ -3,7 +3,10 @@
 //! Habits taken from text-embeddings-inference's router: clap arguments with environment
 //! fallbacks, a [`run`] entry point tests call on a loopback listener, one mapping from
 //! [`Error`] to status codes, bounded concurrency with a fast 503, a per-request deadline,
-//! graceful shutdown, and Prometheus metrics through the `metrics` crate.
+//! graceful shutdown, and Prometheus metrics through the `metrics` crate. Admission reads the
+//! body first (timed), bounds the request's cost and response size, then takes a slot and a
+//! share of the compute budget; the computation is cancelled at its deadline or when the
+//! client goes away (docs/reliability.md). `connections` is the accept loop beneath.
 
 mod connections;
 
@@ -44,8 +47,10 @@ pub struct ServeArgs {
     /// Sampling worker threads; 0 means one per core.
     #[arg(long, env = "SCENECAST_WORKERS", default_value_t = 0)]
     pub workers: usize,
-    /// Requests computed at once; more get 503 with Retry-After.
-    #[arg(long, env = "SCENECAST_MAX_CONCURRENT", default_value_t = 8)]
+    /// Requests admitted at once (computing or queued for the workers); more get 503 with
+    /// Retry-After. 32 absorbs Poisson bursts at 80 % load without refusals (8 refused 3.6 %,
+    /// docs/reliability.md); the compute budget bounds the work they hold.
+    #[arg(long, env = "SCENECAST_MAX_CONCURRENT", default_value_t = 32)]
     pub max_concurrent: usize,
     /// Deadline per request (ms), from admission; a request past it is cancelled (503).
     #[arg(long, env = "SCENECAST_DEADLINE_MS", default_value_t = 2000)]
@@ -96,8 +101,9 @@ pub struct ServeArgs {
     pub api_token: Option<String>,
 }
 
-/// Decoder rows one worker computes per second, measured with the bundled models on this
-/// machine's 2-core host (`cargo bench --bench predict`); sets the default compute budget.
+/// Decoder rows one worker computes per second: measured with the bundled models on this
+/// 2-core host, 5.0 ms of server CPU per `examples/request.json` (5,120 rows) at saturation
+/// (`scripts/reliability --phase capacity`); sets the default compute budget.
 pub const ROWS_PER_WORKER_SECOND: u64 = 1_000_000;
 
 impl ServeArgs {
