@@ -37,6 +37,23 @@ paths:
         content:
           application/json:
             schema: { $ref: '#/components/schemas/PredictRequest' }
+            examples:
+              one_target:
+                summary: The paper's figure - a target in lane 2 with neighbours on both sides.
+                value:
+                  scene:
+                    road: { lane_markings: [0.0, 3.6, 7.2, 10.8, 14.4] }
+                    vehicles:
+                      - { id: 1, x: 5.4, y: 100.0, speed: 20.0, acceleration: 0.3, lateral_velocity: -0.2 }
+                      - { id: 2, x: 1.8, y: 92.0, speed: 22.0 }
+                      - { id: 3, x: 1.8, y: 125.0, speed: 21.0 }
+                      - { id: 5, x: 5.5, y: 130.0, speed: 18.5 }
+                      - { id: 6, x: 9.0, y: 108.0, speed: 17.0, length: 12.0, width: 2.5 }
+                      - { id: 7, x: 9.1, y: 80.0, speed: 18.0 }
+                  targets: [1]
+                  samples: 32
+                  seed: 7
+                  output: { samples_per_area: 2, decimals: 2 }
       responses:
         '200':
           description: Predictions, one per target in request order.

@@ -63,6 +63,18 @@ async fn responses_match_the_spec_and_every_documented_status_is_exercised() {
         assert_eq!(status, 200, "{body}");
         record("/predict", "post", status, Some(&body));
     }
+    // The spec's own request examples are valid and served.
+    let examples = spec
+        .pointer("/paths/~1predict/post/requestBody/content/application~1json/examples")
+        .and_then(|e| e.as_object())
+        .expect("openapi.yaml has request examples");
+    for (name, ex) in examples {
+        let req = &ex["value"];
+        check(&spec, "/components/schemas/PredictRequest", req);
+        let (status, body) = s.post(req).await;
+        assert_eq!(status, 200, "example {name}: {body}");
+        record("/predict", "post", status, Some(&body));
+    }
     let (status, _, body) = s.post_raw("{").await;
     record("/predict", "post", status, Some(&body));
     let (status, _, body) = s
