@@ -18,6 +18,13 @@ fn addr(s: &TestServer) -> String {
     s.base.trim_start_matches("http://").to_string()
 }
 
+/// A raw connection to the server that has sent `bytes`.
+async fn raw(s: &TestServer, bytes: &[u8]) -> TcpStream {
+    let mut c = TcpStream::connect(addr(s)).await.unwrap();
+    c.write_all(bytes).await.unwrap();
+    c
+}
+
 /// Reads what the server sends until it closes the connection or `within` passes.
 async fn read_until_close(c: &mut TcpStream, within: Duration) -> (String, bool) {
     let mut out = Vec::new();
@@ -56,10 +63,7 @@ async fn slow_bodies_hold_no_computation_slot() {
     .await;
     let mut slow = Vec::new();
     for _ in 0..8 {
-        let mut c = TcpStream::connect(addr(&s)).await.unwrap();
-        c.write_all(b"POST /predict HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: 7000\r\n\r\n{")
-            .await
-            .unwrap();
+        let c = raw(&s, b"POST /predict HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: 7000\r\n\r\n{").await;
         slow.push(c);
     }
     tokio::time::sleep(Duration::from_millis(200)).await;
@@ -139,16 +143,7 @@ async fn costly_requests_are_refused_or_stopped_at_the_deadline() {
         true,
     )
     .await;
-    let c = s.client.clone();
-    let url = format!("{}/predict", s.base);
-    let body = serde_json::to_vec(&costly(16)).unwrap();
-    let running = tokio::spawn(async move {
-        c.post(url)
-            .header("content-type", "application/json")
-            .body(body)
-            .send()
-            .await
-    });
+    let running = s.post_in_background(serde_json::to_vec(&costly(16)).unwrap());
     tokio::time::sleep(Duration::from_millis(300)).await;
     let t0 = Instant::now();
     s.stop().await.unwrap();
@@ -211,10 +206,7 @@ async fn half_open_connections_time_out_and_are_capped() {
     .await;
     let mut idle = Vec::new();
     for _ in 0..8 {
-        let mut c = TcpStream::connect(addr(&s)).await.unwrap();
-        c.write_all(b"POST /predict HTTP/1.1\r\nHost: x\r\n")
-            .await
-            .unwrap();
+        let c = raw(&s, b"POST /predict HTTP/1.1\r\nHost: x\r\n").await;
         idle.push(c);
     }
     tokio::time::sleep(Duration::from_millis(200)).await;
@@ -308,10 +300,7 @@ async fn response_size_estimate_bounds_the_real_size() {
 #[tokio::test]
 async fn shutdown_is_bounded_and_resets_no_accepted_connection() {
     let s = TestServer::start_with(|a| a.grace_ms = 1500, true).await;
-    let mut head = TcpStream::connect(addr(&s)).await.unwrap();
-    head.write_all(b"POST /predict HTTP/1.1\r\nHost: x\r\n")
-        .await
-        .unwrap();
+    let _head = raw(&s, b"POST /predict HTTP/1.1\r\nHost: x\r\n").await;
     let mut accepted = Vec::new();
     for _ in 0..6 {
         accepted.push(TcpStream::connect(addr(&s)).await.unwrap());
@@ -345,10 +334,7 @@ async fn shutdown_is_bounded_and_resets_no_accepted_connection() {
 async fn body_errors_are_400_and_only_size_is_413() {
     let s = TestServer::start_with(|a| a.max_body_bytes = 4096, true).await;
     // A malformed chunk.
-    let mut c = TcpStream::connect(addr(&s)).await.unwrap();
-    c.write_all(b"POST /predict HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nTransfer-Encoding: chunked\r\n\r\nzz\r\n{}\r\n0\r\n\r\n")
-        .await
-        .unwrap();
+    let mut c = raw(&s, b"POST /predict HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nTransfer-Encoding: chunked\r\n\r\nzz\r\n{}\r\n0\r\n\r\n").await;
     let (text, _) = read_until_close(&mut c, Duration::from_secs(5)).await;
     assert!(text.starts_with("HTTP/1.1 400"), "{text}");
     // A body shorter than its Content-Length, the sender done writing.
@@ -375,16 +361,9 @@ async fn error_messages_are_bounded() {
     let s = TestServer::start().await;
     let key = "k".repeat(500_000);
     let body = format!("{{\"{key}\": 1}}");
-    let r = s
-        .client
-        .post(format!("{}/predict", s.base))
-        .header("content-type", "application/json")
-        .body(body)
-        .send()
-        .await
-        .unwrap();
-    assert!(r.status().is_client_error());
-    let text = r.text().await.unwrap();
+    let (status, _, v) = s.post_raw(body).await;
+    assert!((400..500).contains(&status));
+    let text = v.to_string();
     assert!(text.len() < 2048, "{} bytes of error", text.len());
     s.stop().await.unwrap();
 }
@@ -490,18 +469,7 @@ async fn every_status_and_every_refusal_cause_is_counted() {
     s.stop().await.unwrap();
 
     let s = TestServer::start_with(|a| a.max_concurrent = 1, true).await;
-    let c = s.client.clone();
-    let url = format!("{}/predict", s.base);
-    let targets: Vec<u64> = (100..116).collect();
-    let slow = serde_json::to_vec(&json!({"scene": big_scene(16), "targets": targets, "samples": 512, "seed": 5, "output": {"samples_per_area": 0}})).unwrap();
-    let first = tokio::spawn(async move {
-        c.post(url)
-            .header("content-type", "application/json")
-            .body(slow)
-            .send()
-            .await
-            .map(|r| r.status().as_u16())
-    });
+    let first = s.post_in_background(common::long_request(16, 512));
     tokio::time::sleep(Duration::from_millis(300)).await;
     let (status, _) = s.post(&request(json!([1]), 8, 1)).await;
     assert_eq!(status, 503);
@@ -600,18 +568,7 @@ async fn the_compute_budget_refuses_what_does_not_fit() {
     )
     .await;
     // 16 targets x 256 samples x 40 steps = 164 k rows: most of the budget, for a while.
-    let targets: Vec<u64> = (100..116).collect();
-    let big = serde_json::to_vec(&json!({"scene": big_scene(16), "targets": targets, "samples": 256, "seed": 5, "output": {"samples_per_area": 0}})).unwrap();
-    let c = s.client.clone();
-    let url = format!("{}/predict", s.base);
-    let first = tokio::spawn(async move {
-        c.post(url)
-            .header("content-type", "application/json")
-            .body(big)
-            .send()
-            .await
-            .map(|r| r.status().as_u16())
-    });
+    let first = s.post_in_background(common::long_request(16, 256));
     tokio::time::sleep(Duration::from_millis(300)).await;
     // 4 targets x 256 x 40 = 41 k rows do not fit now.
     let more = json!({"scene": big_scene(16), "targets": [100, 101, 102, 103], "samples": 256, "seed": 6, "output": {"samples_per_area": 0}});
@@ -667,8 +624,7 @@ async fn refusals_are_logged_sparingly_and_never_as_errors() {
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
     assert!(ready, "the server never became ready");
-    let targets: Vec<u64> = (100..132).collect();
-    let slow = serde_json::to_vec(&json!({"scene": big_scene(32), "targets": targets, "samples": 256, "seed": 5, "output": {"samples_per_area": 0}})).unwrap();
+    let slow = common::long_request(32, 256);
     let c = client.clone();
     let url = format!("{base}/predict");
     let holder = tokio::spawn(async move {

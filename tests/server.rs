@@ -452,19 +452,8 @@ async fn overload_gets_a_fast_503_and_deadline_is_enforced() {
         true,
     )
     .await;
-    let targets: Vec<u64> = (100..132).collect();
-    let slow = json!({"scene": big_scene(32), "targets": targets, "samples": 256, "seed": 5, "output": {"samples_per_area": 0}});
-    let c = s.client.clone();
-    let url = format!("{}/predict", s.base);
-    let slow_body = serde_json::to_vec(&slow).unwrap();
-    let first = tokio::spawn(async move {
-        c.post(url)
-            .header("content-type", "application/json")
-            .body(slow_body)
-            .send()
-            .await
-            .map(|r| r.status().as_u16())
-    });
+    let slow = common::long_request(32, 256);
+    let first = s.post_in_background(slow.clone());
     tokio::time::sleep(std::time::Duration::from_millis(300)).await;
     let t0 = std::time::Instant::now();
     expect_error(
@@ -490,14 +479,7 @@ async fn overload_gets_a_fast_503_and_deadline_is_enforced() {
         true,
     )
     .await;
-    expect_error(
-        &d,
-        serde_json::to_vec(&slow).unwrap(),
-        503,
-        "deadline_exceeded",
-        None,
-    )
-    .await;
+    expect_error(&d, slow, 503, "deadline_exceeded", None).await;
     d.stop().await.unwrap();
 }
 
@@ -511,18 +493,7 @@ async fn graceful_shutdown_finishes_in_flight_requests() {
         true,
     )
     .await;
-    let targets: Vec<u64> = (100..116).collect();
-    let slow = serde_json::to_vec(&json!({"scene": big_scene(16), "targets": targets, "samples": 512, "seed": 5, "output": {"samples_per_area": 0}})).unwrap();
-    let c = s.client.clone();
-    let url = format!("{}/predict", s.base);
-    let inflight = tokio::spawn(async move {
-        c.post(url)
-            .header("content-type", "application/json")
-            .body(slow)
-            .send()
-            .await
-            .map(|r| r.status().as_u16())
-    });
+    let inflight = s.post_in_background(common::long_request(16, 512));
     tokio::time::sleep(std::time::Duration::from_millis(200)).await;
     let base = s.base.clone();
     s.stop().await.unwrap();

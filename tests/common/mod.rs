@@ -106,6 +106,20 @@ impl TestServer {
         (status, headers, v)
     }
 
+    /// Posts raw bytes to /predict in the background (JSON content type); the task resolves
+    /// to the status. Tests use it to hold a slot, a budget or a drain open.
+    pub fn post_in_background(
+        &self,
+        body: Vec<u8>,
+    ) -> tokio::task::JoinHandle<reqwest::Result<u16>> {
+        let request = self
+            .client
+            .post(format!("{}/predict", self.base))
+            .header("content-type", "application/json")
+            .body(body);
+        tokio::spawn(async move { request.send().await.map(|r| r.status().as_u16()) })
+    }
+
     /// Posts a JSON value to /predict.
     pub async fn post(&self, body: &Value) -> (u16, Value) {
         let (s, _, v) = self
@@ -164,6 +178,14 @@ pub fn big_scene(n: usize) -> Value {
         })
         .collect();
     json!({"road": {"lane_markings": [0.0, 3.6, 7.2, 10.8, 14.4, 18.0]}, "vehicles": vehicles})
+}
+
+/// A request that keeps the workers busy for a while: every one of `n` vehicles of
+/// `big_scene(n)` a target with `samples` samples, no trajectories returned.
+pub fn long_request(n: usize, samples: usize) -> Vec<u8> {
+    let targets: Vec<u64> = (100..100 + n as u64).collect();
+    serde_json::to_vec(&json!({"scene": big_scene(n), "targets": targets, "samples": samples, "seed": 5, "output": {"samples_per_area": 0}}))
+        .expect("encode")
 }
 
 /// Removes the fields that legitimately differ between two runs of the same request.
