@@ -591,6 +591,16 @@ async fn refusals_are_logged_sparingly_and_never_as_errors() {
         let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
         l.local_addr().unwrap().port()
     };
+    /// Kills the server if the test fails before its SIGTERM.
+    struct Reaper(Option<std::process::Child>);
+    impl Drop for Reaper {
+        fn drop(&mut self) {
+            if let Some(c) = self.0.as_mut() {
+                let _ = c.kill();
+                let _ = c.wait();
+            }
+        }
+    }
     let child = std::process::Command::new(env!("CARGO_BIN_EXE_scenecast"))
         .args(["serve", "--host", "127.0.0.1", "--port", &port.to_string()])
         .arg("--models")
@@ -608,6 +618,8 @@ async fn refusals_are_logged_sparingly_and_never_as_errors() {
         .stdout(std::process::Stdio::null())
         .spawn()
         .unwrap();
+    let pid = child.id();
+    let mut reaper = Reaper(Some(child));
     let base = format!("http://127.0.0.1:{port}");
     let client = reqwest::Client::new();
     let mut ready = false;
@@ -655,9 +667,9 @@ async fn refusals_are_logged_sparingly_and_never_as_errors() {
     assert_eq!(holder.await.unwrap().unwrap(), 200);
     // SIGTERM, as an orchestrator sends it; then read what was logged.
     let _ = std::process::Command::new("kill")
-        .args(["-TERM", &child.id().to_string()])
+        .args(["-TERM", &pid.to_string()])
         .status();
-    let out = child.wait_with_output().unwrap();
+    let out = reaper.0.take().unwrap().wait_with_output().unwrap();
     let log = String::from_utf8_lossy(&out.stderr);
     let errors = log.lines().filter(|l| l.contains("ERROR")).count();
     let warns = log
