@@ -179,38 +179,22 @@ async fn responses_match_the_spec_and_every_documented_status_is_exercised() {
 }
 
 /// Posts headers and one byte of a 100-byte body on a raw connection, then waits for the
-/// server's answer; returns its status and JSON body.
+/// server's answer (it closes the connection after its 408); returns its status and JSON body.
 async fn stalled_body(base: &str) -> (u16, Value) {
-    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    use tokio::io::AsyncWriteExt;
     let mut c = tokio::net::TcpStream::connect(base.trim_start_matches("http://"))
         .await
         .unwrap();
     c.write_all(b"POST /predict HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer t0k3n\r\nContent-Type: application/json\r\nContent-Length: 100\r\n\r\n{")
         .await
         .unwrap();
-    let mut out = Vec::new();
-    let mut buf = [0u8; 4096];
-    // The server closes the connection after its 408.
-    while let Ok(Ok(n)) =
-        tokio::time::timeout(std::time::Duration::from_secs(10), c.read(&mut buf)).await
-    {
-        if n == 0 {
-            break;
-        }
-        out.extend_from_slice(&buf[..n]);
-        if let Some(v) = json_after_headers(&out) {
-            let status = String::from_utf8_lossy(&out[9..12]).parse().unwrap();
-            return (status, v);
-        }
+    let (text, _) = common::read_until_close(&mut c, std::time::Duration::from_secs(10)).await;
+    let status = text.get(9..12).and_then(|s| s.parse().ok());
+    let body = text
+        .split_once("\r\n\r\n")
+        .and_then(|(_, b)| serde_json::from_str(b).ok());
+    match (status, body) {
+        (Some(s), Some(b)) => (s, b),
+        _ => panic!("no answer to a stalled body: {text}"),
     }
-    panic!(
-        "no answer to a stalled body: {}",
-        String::from_utf8_lossy(&out)
-    );
-}
-
-fn json_after_headers(raw: &[u8]) -> Option<Value> {
-    let text = std::str::from_utf8(raw).ok()?;
-    let (_, body) = text.split_once("\r\n\r\n")?;
-    serde_json::from_str(body).ok()
 }

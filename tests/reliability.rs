@@ -4,10 +4,10 @@
 
 mod common;
 
-use common::{TestServer, big_scene, scene};
+use common::{TestServer, big_scene, read_until_close, scene};
 use serde_json::{Value, json};
 use std::time::{Duration, Instant};
-use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::io::AsyncWriteExt;
 use tokio::net::TcpStream;
 
 fn request(targets: Value, samples: usize, seed: u64) -> Value {
@@ -23,21 +23,6 @@ async fn raw(s: &TestServer, bytes: &[u8]) -> TcpStream {
     let mut c = TcpStream::connect(addr(s)).await.unwrap();
     c.write_all(bytes).await.unwrap();
     c
-}
-
-/// Reads what the server sends until it closes the connection or `within` passes.
-async fn read_until_close(c: &mut TcpStream, within: Duration) -> (String, bool) {
-    let mut out = Vec::new();
-    let mut buf = [0u8; 4096];
-    let end = Instant::now() + within;
-    loop {
-        let left = end.saturating_duration_since(Instant::now());
-        match tokio::time::timeout(left, c.read(&mut buf)).await {
-            Ok(Ok(0)) | Ok(Err(_)) => return (String::from_utf8_lossy(&out).into(), true),
-            Ok(Ok(n)) => out.extend_from_slice(&buf[..n]),
-            Err(_) => return (String::from_utf8_lossy(&out).into(), false),
-        }
-    }
 }
 
 fn counter(metrics: &str, name_and_labels: &str) -> f64 {
@@ -531,6 +516,10 @@ async fn content_type_token_and_no_paths() {
     let text = model.text().await.unwrap();
     assert!(!text.contains(&dir), "/model shows the model directory");
     assert_eq!(s.get("/model").await.0, 401);
+    // The token never shows in the arguments' Debug form (what a log line would print).
+    let mut args = scenecast::server::ServeArgs::defaults();
+    args.api_token = Some("secret".into());
+    assert!(!format!("{args:?}").contains("secret"));
     // Health, readiness and metrics stay open for probes and scrapers.
     assert_eq!(s.get("/readyz").await.0, 200);
     s.stop().await.unwrap();

@@ -98,7 +98,30 @@ pub struct ServeArgs {
     pub grace_ms: u64,
     /// If set, `/predict` and `/model` require `Authorization: Bearer <token>`.
     #[arg(long, env = "SCENECAST_API_TOKEN", hide_env_values = true)]
-    pub api_token: Option<String>,
+    pub api_token: Option<ApiToken>,
+}
+
+/// The bearer token; its Debug form never shows it (ServeArgs may be logged).
+#[derive(Clone, PartialEq, Eq)]
+pub struct ApiToken(String);
+
+impl std::fmt::Debug for ApiToken {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("ApiToken(***)")
+    }
+}
+
+impl std::str::FromStr for ApiToken {
+    type Err = std::convert::Infallible;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Ok(ApiToken(s.to_string()))
+    }
+}
+
+impl From<&str> for ApiToken {
+    fn from(s: &str) -> Self {
+        ApiToken(s.to_string())
+    }
 }
 
 /// Decoder rows one worker computes per second: measured with the bundled models on this
@@ -386,7 +409,7 @@ fn authorise(s: &AppState, headers: &HeaderMap) -> Result<(), Error> {
         .and_then(|v| v.to_str().ok())
         .and_then(|v| v.strip_prefix("Bearer "))
         .unwrap_or("");
-    let (a, b) = (given.as_bytes(), token.as_bytes());
+    let (a, b) = (given.as_bytes(), token.0.as_bytes());
     let differ = a.len() != b.len() || a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) != 0;
     if differ {
         Err(Error::Unauthorized)

@@ -151,6 +151,23 @@ impl TestServer {
     }
 }
 
+/// Reads what the server sends on a raw connection until it closes it or `within` passes;
+/// returns the text and whether the server closed.
+pub async fn read_until_close(c: &mut tokio::net::TcpStream, within: Duration) -> (String, bool) {
+    use tokio::io::AsyncReadExt;
+    let mut out = Vec::new();
+    let mut buf = [0u8; 4096];
+    let end = std::time::Instant::now() + within;
+    loop {
+        let left = end.saturating_duration_since(std::time::Instant::now());
+        match tokio::time::timeout(left, c.read(&mut buf)).await {
+            Ok(Ok(0)) | Ok(Err(_)) => return (String::from_utf8_lossy(&out).into(), true),
+            Ok(Ok(n)) => out.extend_from_slice(&buf[..n]),
+            Err(_) => return (String::from_utf8_lossy(&out).into(), false),
+        }
+    }
+}
+
 /// A four-lane scene: target 1 in lane 2 with neighbours on both sides (the paper's figure).
 pub fn scene() -> Value {
     json!({
