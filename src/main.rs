@@ -195,14 +195,7 @@ fn main() -> anyhow::Result<()> {
                 .with_context(|| format!("reading {}", request.display()))?;
             let req = PredictRequest::from_json(&body)?.validate(&RequestLimits::default())?;
             let set = ModelSet::load(&models)?;
-            let workers = if workers == 0 {
-                std::thread::available_parallelism()
-                    .map(|n| n.get())
-                    .unwrap_or(1)
-            } else {
-                workers
-            };
-            let p = Predictor::new(Arc::new(set), workers)?;
+            let p = Predictor::new(Arc::new(set), scenecast::predictor::worker_count(workers))?;
             let resp = p.predict(&req)?;
             println!("{}", serde_json::to_string(&resp)?);
             Ok(())

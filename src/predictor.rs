@@ -22,6 +22,18 @@ use std::time::Instant;
 /// the workers).
 const GROUP_ROWS: usize = 256;
 
+/// Sampling threads for a requested count: the count, or one per core when it is 0 (the rule
+/// of `serve --workers` and `predict --workers`).
+pub fn worker_count(requested: usize) -> usize {
+    if requested > 0 {
+        requested
+    } else {
+        std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1)
+    }
+}
+
 /// Loaded models plus the worker pool that samples with them.
 pub struct Predictor {
     models: Arc<ModelSet>,

@@ -354,7 +354,10 @@ fn validate_vehicle(road: &Road, i: usize, v: VehicleInput) -> Result<Vehicle> {
         return Err(Error::field(f("acceleration"), "must be within +-20 m/s^2"));
     }
     if !(0.5..=MAX_LENGTH_M).contains(&v.length) {
-        return Err(Error::field(f("length"), "must be between 0.5 and 40 m"));
+        return Err(Error::field(
+            f("length"),
+            format!("must be between 0.5 and {MAX_LENGTH_M} m"),
+        ));
     }
     if !(0.3..=5.0).contains(&v.width) {
         return Err(Error::field(f("width"), "must be between 0.3 and 5 m"));
@@ -428,7 +431,8 @@ fn check_overlaps(vehicles: &[Vehicle]) -> Result<()> {
         let a = &vehicles[i];
         for &j in &order[k + 1..] {
             let b = &vehicles[j];
-            // Sorted by front position: once b's rear is ahead of a's front, so is every later one.
+            // Sorted by front position: once even the longest vehicle's rear at b would be ahead
+            // of a's front, no later one can overlap a.
             if b.y - MAX_LENGTH_M > a.y {
                 break;
             }

@@ -158,13 +158,7 @@ impl ServeArgs {
 
     /// Worker threads: the flag, else one per core.
     pub fn worker_count(&self) -> usize {
-        if self.workers > 0 {
-            self.workers
-        } else {
-            std::thread::available_parallelism()
-                .map(|n| n.get())
-                .unwrap_or(1)
-        }
+        crate::predictor::worker_count(self.workers)
     }
 
     /// The compute budget in decoder rows: the flag, else what the workers do in one deadline.
@@ -508,21 +502,17 @@ async fn read_body(s: &AppState, req: axum::extract::Request) -> Result<axum::bo
     }
 }
 
+/// `application/json`, parameters (charset) allowed; anything else, or none, is 415.
 fn check_content_type(headers: &HeaderMap) -> Result<(), Error> {
     let ct = headers
         .get(header::CONTENT_TYPE)
-        .map(|v| String::from_utf8_lossy(v.as_bytes()).to_string())
+        .map(|v| String::from_utf8_lossy(v.as_bytes()))
         .unwrap_or_default();
-    let essence = ct
-        .split(';')
-        .next()
-        .unwrap_or("")
-        .trim()
-        .to_ascii_lowercase();
-    if essence == "application/json" {
+    let essence = ct.split(';').next().unwrap_or("").trim();
+    if essence.eq_ignore_ascii_case("application/json") {
         Ok(())
     } else {
-        Err(Error::UnsupportedMediaType(truncate(ct, 100)))
+        Err(Error::UnsupportedMediaType(truncate(ct.into_owned(), 100)))
     }
 }
 
@@ -540,8 +530,9 @@ async fn predict_inner(s: &Arc<AppState>, req: axum::extract::Request) -> Result
         .clone()
         .try_acquire_owned()
         .map_err(|_| Error::Overloaded(s.args.max_concurrent))?;
+    // A request larger than the whole budget waits for an idle server rather than never fitting.
     let rows = req.nominal_rows().clamp(1, s.budget_rows);
-    let share = u32::try_from(rows.div_ceil(BUDGET_UNIT)).unwrap_or(u32::MAX);
+    let share = u32::try_from(rows).unwrap_or(u32::MAX);
     let budget = s
         .budget
         .clone()
@@ -575,9 +566,6 @@ async fn predict_inner(s: &Arc<AppState>, req: axum::extract::Request) -> Result
     };
     Ok(([(header::CONTENT_TYPE, "application/json")], body).into_response())
 }
-
-/// Compute-budget permits are counted in units of this many decoder rows.
-const BUDGET_UNIT: u64 = 1000;
 
 /// Counts what the response says, then encodes it within the size limit.
 fn encode(resp: &crate::api::PredictResponse, max_bytes: u64) -> Result<Vec<u8>, Error> {
@@ -627,13 +615,13 @@ pub async fn run(
     listener: tokio::net::TcpListener,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> anyhow::Result<()> {
-    let budget_rows = args.compute_budget();
-    let budget_units = budget_rows.div_ceil(BUDGET_UNIT) as usize;
+    // One permit per decoder row; a budget past u32 (the most one acquire takes) is capped.
+    let budget_rows = args.compute_budget().min(u32::MAX as u64);
     let state = Arc::new(AppState {
         predictor: OnceLock::new(),
         load_error: OnceLock::new(),
         permits: Arc::new(Semaphore::new(args.max_concurrent.max(1))),
-        budget: Arc::new(Semaphore::new(budget_units.min(Semaphore::MAX_PERMITS))),
+        budget: Arc::new(Semaphore::new(budget_rows as usize)),
         budget_rows,
         limits: args.limits(),
         metrics: metrics_handle(),
