@@ -80,6 +80,13 @@ enum Command {
         /// Trajectory files, each with `<name>.road.json` beside it.
         #[arg(required = true)]
         inputs: Vec<PathBuf>,
+        /// Cut each file into disjoint windows of this many seconds first, to see simulated
+        /// traffic as the real windows see real traffic (docs/calibration.md).
+        #[arg(long)]
+        window_s: Option<f64>,
+        /// With `--window-s`: also cut the road into stretches of this many metres.
+        #[arg(long, requires = "window_s")]
+        window_m: Option<f64>,
     },
     /// Held-out events -> the paper's Table I, baselines, probabilistic metrics and figures
     /// (see `eval`).
@@ -237,16 +244,29 @@ fn main() -> anyhow::Result<()> {
             }
             Ok(())
         }
-        Command::Stats { inputs } => {
+        Command::Stats {
+            inputs,
+            window_s,
+            window_m,
+        } => {
+            use scenecast::data::{events::Traffic, stats};
             let mut traffics = Vec::new();
             for i in &inputs {
                 let road = scenecast::data::road::read(&scenecast::data::road::beside(i))?;
                 let tracks = scenecast::data::ngsim::read(i)?;
-                traffics.push(scenecast::data::events::Traffic::new(
-                    road,
-                    &tracks,
-                    &Default::default(),
-                ));
+                let parts = match window_s {
+                    Some(seconds) => stats::windows(
+                        &tracks,
+                        stats::Window {
+                            seconds,
+                            metres: window_m,
+                        },
+                    ),
+                    None => vec![tracks],
+                };
+                for part in parts {
+                    traffics.push(Traffic::new(road.clone(), &part, &Default::default()));
+                }
             }
             println!(
                 "{}",

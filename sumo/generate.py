@@ -12,8 +12,10 @@ writes <out>/sumo_<scenario>_s<seed>.csv (NGSIM columns, feet) and .road.json be
   a congested regime (docs/calibration.md).
 - `freeway`: a straight road of `--lanes` lanes of `--lane-width` m, 300 m of approach, a 1 km
   study section and 300 m beyond, at `--speed-limit` m/s with `--demand` veh/h: free-flow
-  traffic (trucks capped at 25 m/s), for evaluation away from the training regime. SUMO runs the sublane model (lane changes are
-continuous in time) at 0.1 s steps with heterogeneous drivers. Teleports are disabled; vehicles
+  traffic (trucks capped at 25 m/s). `--ramps` adds an on-ramp and an off-ramp joined by an
+  auxiliary lane along the section (merging and exiting traffic, 10 % each).
+SUMO runs the sublane model (lane changes are continuous in time) at 0.1 s steps with
+heterogeneous drivers. Teleports are disabled; vehicles
 involved in a collision are dropped from the output (and counted).
 """
 import argparse
@@ -59,6 +61,10 @@ DOWNSTREAM_SPEED = 13.0
 # 14 m/s); a short simulation of a 1.6 km road does not build that queue by itself, so the
 # section's limit is set where the congested regime lives (docs/calibration.md).
 SECTION_SPEED = 16.0
+# Stop-and-go: every WAVE_PERIOD s the downstream edge slows to WAVE_SPEED for WAVE_DURATION s (a
+# variable speed sign standing for a disturbance further down the road); the wave it starts
+# travels back through the study area. None = off.
+WAVE_PERIOD, WAVE_DURATION, WAVE_SPEED = None, 30.0, 3.0
 
 
 def run(cmd, **kw):
@@ -68,23 +74,108 @@ def run(cmd, **kw):
     return r
 
 
-def build_freeway_net(work, lanes, width, speed):
-    """A straight road: approach, study section, downstream."""
+def build_freeway_net(work, lanes, width, speed, ramps):
+    """A straight road: approach, study section, downstream. With `ramps`, an on-ramp joins at the
+    start of the study section as an extra right lane that leaves as the off-ramp at its end (a
+    weaving section, as on US-101): vehicles from the ramp must merge left within 1 km, exiting
+    ones move right into it."""
     nod = os.path.join(work, "freeway.nod.xml")
     edg = os.path.join(work, "freeway.edg.xml")
+    con = os.path.join(work, "freeway.con.xml")
+    nodes = [("a", 0.0, 0.0), ("b", 300.0, 0.0), ("c", 1300.0, 0.0), ("d", 1600.0, 0.0)]
+    edges = [("approach", "a", "b", lanes, speed), ("study", "b", "c", lanes + ramps, speed),
+             ("down", "c", "d", lanes, speed)]
+    if ramps:
+        nodes += [("r1", 50.0, -40.0), ("r2", 1550.0, -40.0)]
+        ramp_speed = round(0.7 * speed, 1)
+        edges += [("onramp", "r1", "b", 1, ramp_speed), ("offramp", "c", "r2", 1, ramp_speed)]
     with open(nod, "w") as f:
         f.write("<nodes>\n")
-        for nid, x in [("a", 0.0), ("b", 300.0), ("c", 1300.0), ("d", 1600.0)]:
-            f.write(f'  <node id="{nid}" x="{x}" y="0.0"/>\n')
+        for nid, x, y in nodes:
+            f.write(f'  <node id="{nid}" x="{x}" y="{y}"/>\n')
         f.write("</nodes>\n")
     with open(edg, "w") as f:
         f.write("<edges>\n")
-        for eid, a, b in [("approach", "a", "b"), ("study", "b", "c"), ("down", "c", "d")]:
-            f.write(f'  <edge id="{eid}" from="{a}" to="{b}" numLanes="{lanes}" speed="{speed}" width="{width}"/>\n')
+        for eid, a, b, n, v in edges:
+            f.write(f'  <edge id="{eid}" from="{a}" to="{b}" numLanes="{n}" speed="{v}" width="{width}"/>\n')
         f.write("</edges>\n")
+    with open(con, "w") as f:
+        # SUMO's lane 0 is the rightmost: with ramps the study section's lane 0 is the auxiliary lane.
+        f.write("<connections>\n")
+        for k in range(lanes):
+            f.write(f'  <connection from="approach" to="study" fromLane="{k}" toLane="{k + ramps}"/>\n')
+            f.write(f'  <connection from="study" to="down" fromLane="{k + ramps}" toLane="{k}"/>\n')
+        if ramps:
+            f.write('  <connection from="onramp" to="study" fromLane="0" toLane="0"/>\n')
+            f.write('  <connection from="study" to="offramp" fromLane="0" toLane="0"/>\n')
+        f.write("</connections>\n")
     net = os.path.join(work, "freeway.net.xml")
-    run(["netconvert", "--node-files", nod, "--edge-files", edg, "--no-turnarounds", "true", "-o", net])
+    run(["netconvert", "--node-files", nod, "--edge-files", edg, "--connection-files", con,
+         "--no-turnarounds", "true", "-o", net])
     return net
+
+
+def freeway_routes(demand, ramps):
+    """Through traffic, and with ramps 10 % of it entering from the on-ramp and 10 % leaving by the
+    off-ramp (1 % ramp to ramp), as the US-101 scenario's shares."""
+    if not ramps:
+        return [("through", "approach study down", demand)]
+    return [("through", "approach study down", 0.81 * demand), ("exit", "approach study offramp", 0.09 * demand),
+            ("merge", "onramp study down", 0.09 * demand), ("ramp_to_ramp", "onramp study offramp", 0.01 * demand)]
+
+
+def apply_params(params):
+    """Overrides of the US-101 scenario's parameters, for calibration (sumo/calibrate.py): a JSON
+    object with any of `types` ({type id or "*": {vType attribute: value}}), `routes`
+    ({route id: veh/h}), `section_speed`, `downstream_speed` (m/s)."""
+    global SECTION_SPEED, DOWNSTREAM_SPEED, WAVE_PERIOD, WAVE_DURATION, WAVE_SPEED
+    unknown = set(params) - {"types", "routes", "section_speed", "downstream_speed", "wave_period",
+                             "wave_duration", "wave_speed"}
+    if unknown:
+        sys.exit(f"unknown parameters: {sorted(unknown)}")
+    # A new type copies an existing one ("like"); "probability" re-weights a type (the weights
+    # need not sum to 1: SUMO normalises them).
+    for vid, attrs in params.get("types", {}).items():
+        ids = {v for v, _, _ in VTYPES}
+        attrs = dict(attrs)
+        like = attrs.pop("like", None)
+        if vid not in ids and vid != "*":
+            if like not in ids:
+                sys.exit(f"unknown vehicle type {vid!r} (a new one needs \"like\": one of {sorted(ids)})")
+            base = next(x for x in VTYPES if x[0] == like)
+            VTYPES.append((vid, base[1], dict(base[2])))
+        for k, (v, p, a) in enumerate(VTYPES):
+            if vid in ("*", v):
+                VTYPES[k] = (v, float(attrs.pop("probability", p)) if vid != "*" else p, a)
+                a.update({n: str(x) for n, x in attrs.items() if n != "probability"})
+    routes = dict((r, (e, d)) for r, e, d in ROUTES)
+    for rid, vph in params.get("routes", {}).items():
+        if rid not in routes:
+            sys.exit(f"unknown route {rid!r}; routes: {sorted(routes)}")
+        routes[rid] = (routes[rid][0], float(vph))
+    ROUTES[:] = [(r, e, d) for r, (e, d) in routes.items()]
+    SECTION_SPEED = float(params.get("section_speed", SECTION_SPEED))
+    DOWNSTREAM_SPEED = float(params.get("downstream_speed", DOWNSTREAM_SPEED))
+    WAVE_PERIOD = params.get("wave_period", WAVE_PERIOD)
+    WAVE_DURATION = float(params.get("wave_duration", WAVE_DURATION))
+    WAVE_SPEED = float(params.get("wave_speed", WAVE_SPEED))
+
+
+def write_waves(path, net, seconds):
+    """The variable speed sign on the downstream edge (WAVE_*), or None when waves are off."""
+    if WAVE_PERIOD is None:
+        return None
+    lanes = [l.get("id") for e in ET.parse(net).getroot().iter("edge") if e.get("id") == "down"
+             for l in e.iter("lane")]
+    with open(path, "w") as f:
+        f.write(f'<additional>\n  <variableSpeedSign id="waves" lanes="{" ".join(lanes)}">\n')
+        t = float(WAVE_PERIOD)
+        while t < seconds:
+            f.write(f'    <step time="{t - WAVE_DURATION:.1f}" speed="{WAVE_SPEED}"/>\n')
+            f.write(f'    <step time="{t:.1f}" speed="{DOWNSTREAM_SPEED}"/>\n')
+            t += float(WAVE_PERIOD)
+        f.write("  </variableSpeedSign>\n</additional>\n")
+    return path
 
 
 def build_net(work):
@@ -142,7 +233,14 @@ def main():
     ap.add_argument("--lane-width", type=float, default=3.75, help="freeway: lane width (m)")
     ap.add_argument("--speed-limit", type=float, default=33.0, help="freeway: speed limit (m/s)")
     ap.add_argument("--demand", type=float, default=4800.0, help="freeway: veh/h over all lanes")
+    ap.add_argument("--ramps", action="store_true",
+                    help="freeway: an on-ramp and an off-ramp joined by an auxiliary lane along the section")
+    ap.add_argument("--params", help="us101: JSON overrides of the scenario's parameters (calibration)")
     args = ap.parse_args()
+    if args.params:
+        if args.scenario != "us101":
+            sys.exit("--params applies to the us101 scenario")
+        apply_params(json.loads(args.params))
     os.makedirs(args.out, exist_ok=True)
     total = args.warmup + 60.0 * args.minutes
     with tempfile.TemporaryDirectory() as work:
@@ -151,14 +249,16 @@ def main():
             net = build_net(work)
             write_routes(routes, total)
         else:
-            net = build_freeway_net(work, args.lanes, args.lane_width, args.speed_limit)
+            net = build_freeway_net(work, args.lanes, args.lane_width, args.speed_limit, int(args.ramps))
             # Trucks are capped below the limit, as on most free-flowing motorways.
             vtypes = [(v, p, dict(a, maxSpeed="25.0") if v == "truck" else a) for v, p, a in VTYPES]
-            write_routes(routes, total, [("through", "approach study down", args.demand)], vtypes)
+            write_routes(routes, total, freeway_routes(args.demand, args.ramps), vtypes)
         fcd = os.path.join(work, "fcd.xml")
         coll = os.path.join(work, "collisions.xml")
         stats = os.path.join(work, "stats.xml")
-        run(["sumo", "-n", net, "-r", routes, "--step-length", "0.1", "--lateral-resolution", "0.4",
+        waves = write_waves(os.path.join(work, "waves.add.xml"), net, total) if args.scenario == "us101" else None
+        run(["sumo", "-n", net, "-r", routes, *(["-a", waves] if waves else []),
+             "--step-length", "0.1", "--lateral-resolution", "0.4",
              "--seed", str(args.seed), "--begin", "0", "--end", str(total),
              "--time-to-teleport", "-1", "--collision.action", "warn", "--collision-output", coll,
              "--collision.mingap-factor", "0", "--statistic-output", stats,
@@ -214,11 +314,14 @@ def main():
     with open(os.path.join(args.out, name + ".road.json"), "w") as f:
         json.dump({"lane_markings_ft": [round(m / FT, 3) for m in marks],
                    "source": f"SUMO {name}: sumo/generate.py --minutes {args.minutes} --seed {args.seed}"
+                             + (f" --params '{args.params}'" if args.params else "")
                              + ("" if args.scenario == "us101" else
                                 f" --scenario {args.scenario} --lanes {args.lanes} --lane-width {args.lane_width}"
-                                f" --speed-limit {args.speed_limit} --demand {args.demand}"),
+                                f" --speed-limit {args.speed_limit} --demand {args.demand}"
+                                + (" --ramps" if args.ramps else "")),
                    "notes": "Lane 6 is the auxiliary lane (on-ramp to off-ramp)." if args.scenario == "us101"
-                            else "Straight road, no ramps.",
+                            else f"Straight road; lane {n_lanes} is the auxiliary lane (on-ramp to off-ramp)."
+                            if args.ramps else "Straight road, no ramps.",
                    "collided_vehicles_dropped": len(collided), "teleports": teleports}, f, indent=1)
     print(f"{path}: {len(rows)} vehicles, {sum(len(r) for r in rows.values())} rows; "
           f"{len(collided)} collided vehicles dropped, {teleports} teleports")

@@ -56,3 +56,124 @@ fn prepare_train_export_and_serve() {
     let r = p.predict(&req).unwrap();
     assert_eq!(r.predictions.len(), 8);
 }
+
+/// Runs the trainer from `training/` with `args`; panics with its output if it fails.
+fn train(args: &[&std::ffi::OsStr]) {
+    let out = Command::new("python3")
+        .args(["-m", "scenecast_train.train"])
+        .args(args)
+        .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/training"))
+        .output()
+        .expect("python3");
+    assert!(
+        out.status.success(),
+        "training failed:\n{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+#[test]
+fn fine_tuning_starts_from_the_bundled_simp_and_keeps_its_decoders() {
+    let dir = tempfile::tempdir().unwrap();
+    let a = write_fixture(
+        dir.path(),
+        "fa",
+        &fleet(30, 12.0, |i| 15.0 + (i % 5) as f64, 0..120),
+    );
+    let b = write_fixture(
+        dir.path(),
+        "fb",
+        &fleet(30, 12.0, |i| 13.0 + (i % 3) as f64, 0..120),
+    );
+    let prep = dir.path().join("prep");
+    scenecast::data::prepare::prepare(&[a, b], None, &prep, &Default::default()).unwrap();
+    let folds = dir.path().join("folds.json");
+    std::fs::write(&folds, r#"{"folds": [["fa"], ["fb"]]}"#).unwrap();
+    let bundled = std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/models"));
+    let run = |lr: &str, out: &std::path::Path| {
+        let args: Vec<&std::ffi::OsStr> = vec![
+            "--data".as_ref(),
+            prep.as_os_str(),
+            "--init-from".as_ref(),
+            bundled.as_os_str(),
+            "--simp-only".as_ref(),
+            "--folds".as_ref(),
+            folds.as_os_str(),
+            "--hold-out".as_ref(),
+            "1".as_ref(),
+            "--lr".as_ref(),
+            lr.as_ref(),
+            "--max-steps".as_ref(),
+            "3".as_ref(),
+            "--max-epochs".as_ref(),
+            "1".as_ref(),
+            "--out".as_ref(),
+            out.as_os_str(),
+        ];
+        train(&args);
+    };
+    let frozen = dir.path().join("lr0");
+    let tuned = dir.path().join("lr1e-2");
+    run("0", &frozen);
+    run("1e-2", &tuned);
+    let start = scenecast::models::ModelSet::load(&bundled).unwrap();
+    // What each new SIMP answers on its golden inputs, against what the bundled SIMP answers.
+    let drift = |out: &std::path::Path| {
+        assert_eq!(models_check::check_golden(out), 8);
+        let g: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(out.join("golden/simp.json")).unwrap()).unwrap();
+        let feats: Vec<[f32; scenecast::features::N_SIMP_FEATURES]> = g["inputs"]["features"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|r| {
+                let v: Vec<f32> = serde_json::from_value(r.clone()).unwrap();
+                v.try_into().unwrap()
+            })
+            .collect();
+        let want: Vec<f32> = g["output"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .flat_map(|r| serde_json::from_value::<Vec<f32>>(r.clone()).unwrap())
+            .collect();
+        let got = start.simp.run_raw(&feats).unwrap();
+        want.iter()
+            .zip(&got)
+            .map(|(w, g)| (w - g).abs() / (1.0 + g.abs()))
+            .fold(0.0f32, f32::max)
+    };
+    // Learning rate 0: the start's weights and normalisation were recovered exactly.
+    assert!(drift(&frozen) < 1e-4, "lr 0 drifted by {}", drift(&frozen));
+    assert!(drift(&tuned) > 1e-3, "lr 1e-2 did not train");
+    for (name, spec) in &start.manifest.decoders {
+        let file = &spec.file;
+        assert_eq!(
+            std::fs::read(bundled.join(file)).unwrap(),
+            std::fs::read(tuned.join(file)).unwrap(),
+            "decoder {name} was not copied unchanged"
+        );
+    }
+    let m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(tuned.join("manifest.json")).unwrap()).unwrap();
+    let simp = &m["training"]["models"]["simp"];
+    assert!(
+        simp["initialised_from"]
+            .as_str()
+            .unwrap()
+            .ends_with("models")
+    );
+    // Held out: fold 1 (fb) only.
+    let held = simp["held_out"]["test"]["rows"].as_u64().unwrap();
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(prep.join("summary.json")).unwrap()).unwrap();
+    let fb_rows: u64 = summary["events"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|e| e["source"].as_str().unwrap().ends_with("fb.csv"))
+        .map(|e| e["rows"].as_u64().unwrap())
+        .sum();
+    assert_eq!(held, fb_rows);
+}

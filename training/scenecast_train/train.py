@@ -15,7 +15,7 @@ import time
 import numpy as np
 import torch
 
-from . import data
+from . import data, finetune
 from .ranges import feature_ranges
 from .models import N_AREAS, RAW, Cvae, DecoderExport, Simp, SimpExport, cvae_loss, simp_loss
 
@@ -121,13 +121,19 @@ def t(x, dtype=torch.float32):
 
 
 def train_simp(root, args, rng):
-    tr, te = data.simp(root, "train"), data.simp(root, "test")
+    tr, te = finetune.simp_sets(root, args.folds, args.hold_out)
     fit_rows, val_rows = data.by_event_split(tr["event"], 0.1, args.seed)
-    x_mean, x_std = stats(tr["features"][fit_rows])
-    y_mean, y_std = stats(tr["y"][fit_rows])
+    if args.init_from:
+        # Fine-tuning keeps the starting model's normalisation: its weights expect inputs on that scale.
+        model, (x_mean, x_std, y_mean, y_std) = finetune.simp_from_onnx(args.init_from, args.simp_dropout)
+        log(f"[simp] initialised from {args.init_from}/simp.onnx")
+    else:
+        x_mean, x_std = stats(tr["features"][fit_rows])
+        y_mean, y_std = stats(tr["y"][fit_rows])
     norm = lambda d: (t((d["features"] - x_mean) / x_std), t(d["mask"]), t(d["area"], torch.long), t((d["y"] - y_mean) / y_std))
     X, Mk, A, Y = norm(tr)
-    model = Simp(X.shape[1], args.components, dropout=args.simp_dropout)
+    if not args.init_from:
+        model = Simp(X.shape[1], args.components, dropout=args.simp_dropout)
     fi, vi = np.flatnonzero(fit_rows), np.flatnonzero(val_rows)
     # W1, W2: put the two terms on the same order of magnitude at initialisation (paper).
     with torch.no_grad():
@@ -166,7 +172,9 @@ def train_simp(root, args, rng):
     export = SimpExport(model, x_mean, x_std, y_mean, y_std).eval()
     metrics = {name: simp_metrics(export, d, args.components) for name, d in [("test", te)] if len(d["area"])}
     info = {"history": history, "w1": w1, "w2": w2, "area_balance": args.area_balance, "held_out": metrics,
+            "initialised_from": args.init_from and os.path.abspath(args.init_from),
             "normalisation": norm_record(data.summary(root)["feature_names"], x_mean, x_std)}
+    info["train_features"] = tr["features"]
     return export, info, te
 
 
@@ -183,9 +191,13 @@ def simp_metrics(export, d, m):
     ttlc = (alpha * g[..., 2]).sum(-1)
     lc = area != 4
     err = (ttlc - y[:, 1]).abs()
+    p = torch.softmax(logits, 1)
+    brier = float(((p - torch.nn.functional.one_hot(area, N_AREAS)) ** 2).sum(1).mean())
     return {
         "rows": len(area),
         "area_accuracy": acc,
+        "brier": brier,
+        "always_keep_accuracy": float((area == 4).float().mean()),
         "nll": float(nll.mean()),
         "cross_entropy": float(ce.mean()),
         "ttlc_mae_s": float(err[lc].mean()) if lc.any() else None,
@@ -262,7 +274,18 @@ def main():
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--paper-state", action=argparse.BooleanOptionalAction, default=True,
                     help="also train the yield, pass and keep decoders on the paper's state (the evaluation's ablation rows)")
+    ap.add_argument("--init-from", metavar="DIR",
+                    help="fine-tune: start SIMP from DIR's simp.onnx (weights and normalisation), e.g. the bundled models")
+    ap.add_argument("--simp-only", action="store_true",
+                    help="train SIMP only; the decoders are copied from --init-from unchanged")
+    ap.add_argument("--folds", metavar="FILE", help="k-fold: {\"folds\": [[source stem, ...], ...]} (training/folds/)")
+    ap.add_argument("--hold-out", type=int, metavar="K",
+                    help="with --folds: train on every row (both splits) of the other folds, score on fold K")
     args = ap.parse_args()
+    if args.simp_only and not args.init_from:
+        ap.error("--simp-only needs --init-from (the decoders come from there)")
+    if (args.folds is None) != (args.hold_out is None):
+        ap.error("--folds and --hold-out go together")
     torch.manual_seed(args.seed)
     torch.set_num_threads(args.threads)
     rng = np.random.default_rng(args.seed)
@@ -270,6 +293,12 @@ def main():
     os.makedirs(os.path.join(args.out, "golden"), exist_ok=True)
     t0 = time.time()
 
+    if args.init_from:
+        with open(os.path.join(args.init_from, "manifest.json")) as f:
+            start = json.load(f)
+        if start["schema_version"] != summary["schema_version"] or start["feature_names"] != summary["feature_names"]:
+            raise SystemExit(f"{args.init_from} has feature schema {start['schema_version']}, "
+                             f"the data {summary['schema_version']}: prepare the data with the same scenecast")
     simp, simp_info, simp_te = train_simp(args.data, args, rng)
     export_onnx(simp, (torch.zeros(2, len(summary["feature_names"])),), os.path.join(args.out, "simp.onnx"), ["features"], "simp_out")
     feats = simp_te["features"][:8] if len(simp_te["area"]) >= 8 else data.simp(args.data, "train")["features"][:8]
@@ -278,6 +307,11 @@ def main():
     sets = [("lateral", name) for name in data.MODELS]
     if args.paper_state:
         sets += [("paper", name) for name in data.PAPER_MODELS]
+    if args.simp_only:
+        sets = []
+        decoders, paper_decoders, copied = finetune.copy_decoders(args.init_from, args.out)
+        gold.update(copied["golden"])
+        training.update(copied["training"])
     for layout, name in sets:
         dec, info, te = train_cvae(args.data, name, layout, args, rng)
         names = summary["condition_names" if layout == "lateral" else "paper_condition_names"][name]
@@ -292,6 +326,9 @@ def main():
                 "condition_names": names, "latent_dim": LATENT}
         (decoders if layout == "lateral" else paper_decoders)[name] = spec
         training[key] = info
+    ranges = feature_ranges(simp_info.pop("train_features"), summary["feature_names"])
+    if args.init_from:
+        ranges = finetune.merged_ranges(args.init_from, ranges)
     for name, g in gold.items():
         with open(os.path.join(args.out, "golden", f"{name}.json"), "w") as f:
             json.dump(g, f)
@@ -305,7 +342,7 @@ def main():
         "decoders": decoders,
         "paper_decoders": paper_decoders,
         "golden": {name: f"golden/{name}.json" for name in gold},
-        "training_ranges": feature_ranges(data.simp(args.data, "train")["features"], summary["feature_names"]),
+        "training_ranges": ranges,
         "training": {
             "data": {"sha256": summary["data_sha256"], "sources": summary["sources"], "simp_rows": summary["simp_rows"],
                      "cvae_rows": summary["cvae_rows"], "split": summary["split"]},
