@@ -32,20 +32,26 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 FT = 0.3048
 
 # Driver and vehicle types: (id, probability, attributes). Calibrated against the real US-101
-# windows (docs/calibration.md).
+# windows (docs/calibration.md, sumo/calibrate.py): lateral speeds differ per type (0.4-1.9 m/s,
+# the real peaks' spread), lanes are held "nice"ly (not all at the centre line), lateral
+# acceleration 2 m/s^2.
+_LATERAL = dict(latAlignment="nice", lcAccelLat="2.0")
 VTYPES = [
-    ("normal", 0.55, dict(length="4.6", width="1.85", accel="2.0", decel="4.5", sigma="0.5", tau="0.9",
-                          speedFactor="normc(1.0,0.1,0.7,1.3)", lcSpeedGain="0.5", lcCooperative="1.0",
-                          lcAssertive="1.0", lcImpatience="0.2", maxSpeedLat="1.2", minGap="2.0")),
+    ("normal", 0.30, dict(length="4.6", width="1.85", accel="2.0", decel="4.5", sigma="0.5", tau="0.9",
+                          speedFactor="normc(1.0,0.1,0.7,1.3)", lcSpeedGain="0.35", lcCooperative="1.0",
+                          lcAssertive="1.0", lcImpatience="0.2", maxSpeedLat="1.0", minGap="2.0", **_LATERAL)),
+    ("gentle", 0.25, dict(length="4.6", width="1.85", accel="2.0", decel="4.5", sigma="0.5", tau="0.9",
+                          speedFactor="normc(1.0,0.1,0.7,1.3)", lcSpeedGain="0.35", lcCooperative="1.0",
+                          lcAssertive="1.0", lcImpatience="0.2", maxSpeedLat="0.6", minGap="2.0", **_LATERAL)),
     ("eager", 0.22, dict(length="4.5", width="1.8", accel="2.6", decel="4.5", sigma="0.35", tau="0.7",
-                         speedFactor="normc(1.1,0.1,0.8,1.4)", lcSpeedGain="1.2", lcCooperative="0.6",
-                         lcAssertive="1.6", lcImpatience="0.6", maxSpeedLat="1.6", minGap="1.5")),
+                         speedFactor="normc(1.1,0.1,0.8,1.4)", lcSpeedGain="0.9", lcCooperative="0.6",
+                         lcAssertive="1.6", lcImpatience="0.6", maxSpeedLat="1.9", minGap="1.5", **_LATERAL)),
     ("calm", 0.17, dict(length="4.8", width="1.9", accel="1.6", decel="4.0", sigma="0.7", tau="1.4",
                         speedFactor="normc(0.92,0.08,0.7,1.2)", lcSpeedGain="0.25", lcKeepRight="1.5",
-                        lcAssertive="0.8", maxSpeedLat="1.0", minGap="2.5")),
+                        lcAssertive="0.8", maxSpeedLat="0.45", minGap="2.5", **_LATERAL)),
     ("truck", 0.06, dict(vClass="truck", length="13.0", width="2.5", accel="1.0", decel="3.5", sigma="0.5",
                          tau="1.6", speedFactor="normc(0.85,0.05,0.7,1.0)", lcSpeedGain="0.3",
-                         maxSpeedLat="0.8", minGap="3.0")),
+                         maxSpeedLat="0.4", minGap="3.0", **_LATERAL)),
 ]
 
 # Demand (veh/h) per route; the downstream edge is slower, which backs traffic up into the
@@ -59,12 +65,13 @@ ROUTES = [
 DOWNSTREAM_SPEED = 13.0
 # Speed limit of approach and study section (m/s). The real windows are congested (median
 # 14 m/s); a short simulation of a 1.6 km road does not build that queue by itself, so the
-# section's limit is set where the congested regime lives (docs/calibration.md).
-SECTION_SPEED = 16.0
+# section's limit is set where the congested regime lives (docs/calibration.md). Knife-edge:
+# at 16.5 with the waves below the section jams for good (calibrate.py run N2).
+SECTION_SPEED = 17.0
 # Stop-and-go: every WAVE_PERIOD s the downstream edge slows to WAVE_SPEED for WAVE_DURATION s (a
 # variable speed sign standing for a disturbance further down the road); the wave it starts
 # travels back through the study area. None = off.
-WAVE_PERIOD, WAVE_DURATION, WAVE_SPEED = None, 30.0, 3.0
+WAVE_PERIOD, WAVE_DURATION, WAVE_SPEED = 150.0, 35.0, 2.0
 
 
 def run(cmd, **kw):

@@ -97,3 +97,41 @@ fn freeway_scenario_has_its_lanes_widths_and_free_flow_speeds() {
     let trucks = tracks.iter().filter(|t| t.rows[0].class == 3);
     assert!(trucks.flat_map(|t| &t.rows).all(|r| r.speed <= 25.5));
 }
+
+#[test]
+fn freeway_ramps_add_an_auxiliary_lane_that_traffic_enters_and_leaves() {
+    // Five lanes plus the auxiliary lane from the on-ramp to the off-ramp: six in the section.
+    let dir = generate(&[
+        "--scenario",
+        "freeway",
+        "--lanes",
+        "5",
+        "--lane-width",
+        "3.6",
+        "--speed-limit",
+        "31",
+        "--demand",
+        "6000",
+        "--ramps",
+        "--seed",
+        "5",
+    ]);
+    let csv = dir.path().join("sumo_freeway_s5.csv");
+    let road = scenecast::data::road::read(&scenecast::data::road::beside(&csv)).unwrap();
+    assert_eq!(road.markings().len(), 7, "{:?}", road.markings());
+    let tracks = scenecast::data::ngsim::read(&csv).unwrap();
+    // Lane 6 (the rightmost, NGSIM numbering) holds merging and exiting vehicles, and some of
+    // them are seen in another lane as well: they merge in or move over to exit.
+    let in_aux = |t: &scenecast::data::ngsim::Track| t.rows.iter().any(|r| r.lane == 6);
+    let aux: Vec<_> = tracks.iter().filter(|t| in_aux(t)).collect();
+    assert!(
+        aux.len() >= 10,
+        "{} vehicles in the auxiliary lane",
+        aux.len()
+    );
+    let changed = aux
+        .iter()
+        .filter(|t| t.rows.iter().any(|r| r.lane == 5))
+        .count();
+    assert!(changed >= 3, "{changed} vehicles between lanes 5 and 6");
+}
