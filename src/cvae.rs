@@ -6,14 +6,15 @@
 use crate::areas::MotionModel;
 use crate::error::{Error, Result};
 use crate::features::{self, ActionKind, N_ACTION, N_LATENT, StateLayout};
-use crate::models::{DecoderSpec, OnnxModel};
+use crate::models::DecoderSpec;
+use crate::net::{Net, NetSession};
 use std::path::Path;
-use tract_onnx::prelude::TypedSimpleState;
+use std::sync::Arc;
 
 /// A loaded decoder.
 #[derive(Debug, Clone)]
 pub struct Decoder {
-    model: OnnxModel,
+    net: Arc<dyn Net>,
     kind: MotionModel,
     layout: StateLayout,
     cond_len: usize,
@@ -30,16 +31,32 @@ impl Decoder {
                 spec.latent_dim
             )));
         }
-        let model = OnnxModel::load(
+        let net = crate::tract_net::load(
             &dir.join(&spec.file),
             (&spec.input, cond_len + N_LATENT),
             &spec.output,
             N_ACTION,
         )?;
+        Decoder::new(kind, spec.layout, net)
+    }
+
+    /// The decoder of motion model `kind` in `layout` computed by `net`, whose rows must be the
+    /// condition of that layout followed by z, and whose output rows are actions.
+    pub fn new(kind: MotionModel, layout: StateLayout, net: Arc<dyn Net>) -> Result<Decoder> {
+        let cond_len = features::condition_len(kind, layout);
+        if net.input_width() != cond_len + N_LATENT || net.output_width() != N_ACTION {
+            return Err(Error::Model(format!(
+                "{}: a net of {} -> {} values, expected {} -> {N_ACTION}",
+                kind.name(),
+                net.input_width(),
+                net.output_width(),
+                cond_len + N_LATENT
+            )));
+        }
         Ok(Decoder {
-            model,
+            net,
             kind,
-            layout: spec.layout,
+            layout,
             cond_len,
         })
     }
@@ -69,27 +86,23 @@ impl Decoder {
         self.cond_len + N_LATENT
     }
 
-    /// A reusable session (one tract state) for a worker.
+    /// A reusable session (one runtime state) for a worker.
     pub fn session(&self) -> Result<DecoderSession<'_>> {
         Ok(DecoderSession {
-            decoder: self,
-            state: self.model.state()?,
+            session: self.net.session()?,
         })
     }
 }
 
-/// One worker's handle on a decoder: owns a tract state.
+/// One worker's handle on a decoder: owns a runtime state.
 pub struct DecoderSession<'a> {
-    decoder: &'a Decoder,
-    state: TypedSimpleState,
+    session: Box<dyn NetSession + 'a>,
 }
 
 impl DecoderSession<'_> {
     /// Decodes `n` actions from `n` input rows of [`Decoder::row_len`] values (row-major:
     /// condition, then z) into `actions`, a buffer the caller reuses step after step.
     pub fn decode_into(&mut self, n: usize, rows: &[f32], actions: &mut Vec<f32>) -> Result<()> {
-        self.decoder
-            .model
-            .run_into(&mut self.state, n, rows, actions)
+        self.session.run_into(n, rows, actions)
     }
 }

@@ -73,7 +73,7 @@ pub enum Error {
     /// The model directory or manifest is unusable.
     #[error("model error: {0}")]
     Model(String),
-    /// An inference call failed inside tract.
+    /// An inference call failed inside the network runtime.
     #[error("inference failed: {0}")]
     Inference(String),
     /// A data file is malformed: the file, line and column say where.
@@ -154,12 +154,6 @@ impl Error {
             Error::InvalidField { field, .. } | Error::LimitExceeded { field, .. } => Some(field),
             _ => None,
         }
-    }
-}
-
-impl From<tract_onnx::prelude::TractError> for Error {
-    fn from(e: tract_onnx::prelude::TractError) -> Self {
-        Error::Inference(format!("{e:#}"))
     }
 }
 

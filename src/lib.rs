@@ -5,9 +5,10 @@
 //! `features` (SIMP input, CVAE conditions; shared with dataset preparation) -> `simp` (area
 //! weights and GMMs, via `gmm`, calibrated by `simp_calibration`) -> `sampler` (Algorithm 1 over the `cvae` decoders, with
 //! `kinematics`) -> `api` (response), orchestrated by `predictor` and served by `server`.
-//! `out_of_distribution` flags inputs outside the training data. `models` loads the ONNX files
-//! and manifest; `modelgen` writes untrained models of the right
-//! shapes for tests.
+//! `out_of_distribution` flags inputs outside the training data. `models` loads the manifest
+//! and a model directory; SIMP and the decoders run on the `net` trait, which `tract_net`
+//! implements for ONNX files (and tests with plain functions); `modelgen` writes untrained
+//! models of the right shapes for tests.
 
 pub mod api;
 pub mod areas;
@@ -21,6 +22,7 @@ pub mod gmm;
 pub mod kinematics;
 pub mod modelgen;
 pub mod models;
+pub mod net;
 pub mod out_of_distribution;
 pub mod predictor;
 pub mod sampler;
@@ -28,5 +30,6 @@ pub mod scene;
 pub mod server;
 pub mod simp;
 pub mod simp_calibration;
+pub mod tract_net;
 
 pub use error::{Error, Result};

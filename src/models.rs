@@ -1,4 +1,5 @@
-//! The model directory: `manifest.json` plus ONNX files, loaded and optimised once with tract.
+//! The model directory: `manifest.json` plus ONNX files, loaded and optimised once
+//! (`tract_net`).
 //!
 //! The manifest states the feature schema the models were trained on; [`ModelSet::load`]
 //! refuses a directory whose schema, feature names or condition layouts differ from this
@@ -14,8 +15,6 @@ use crate::simp_calibration::{CalibrationSpec, SimpCalibration};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
-use tract_onnx::prelude::*;
 
 /// SIMP entry of the manifest.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -164,146 +163,6 @@ fn check_decoder(m: MotionModel, d: &DecoderSpec, layout: StateLayout) -> Result
         )));
     }
     Ok(())
-}
-
-/// Clears the upper halves of the vector registers, which tract's AVX-512 kernels leave dirty.
-/// Until they are cleared every legacy-SSE instruction that follows pays for the mixed state:
-/// measured here, the sampler's final-state check (a few `exp` per trajectory) ran 8 times
-/// slower straight after a decoder call.
-fn clear_upper_vector_state() {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx") {
-            // SAFETY: the CPU has AVX, checked just above.
-            unsafe { zeroupper() }
-        }
-    }
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx")]
-unsafe fn zeroupper() {
-    std::arch::x86_64::_mm256_zeroupper();
-}
-
-/// A loaded, optimised ONNX graph; shared by all workers.
-#[derive(Debug, Clone)]
-pub struct OnnxModel {
-    plan: Arc<TypedSimplePlan>,
-    input_width: usize,
-    output_width: usize,
-}
-
-impl OnnxModel {
-    /// Loads `path`, checking its one input is `input` of shape `[N, input_width]` and its first
-    /// output is `output` with `output_width` columns for any batch size.
-    pub fn load(
-        path: &Path,
-        (input, input_width): (&str, usize),
-        output: &str,
-        output_width: usize,
-    ) -> Result<OnnxModel> {
-        let shown = path.display().to_string();
-        let err = |e: TractError| Error::Model(format!("{shown}: {e:#}"));
-        let mut model = tract_onnx::onnx().model_for_path(path).map_err(err)?;
-        let batch = model.symbols.sym("N");
-        let in_names: Vec<String> = model
-            .input_outlets()
-            .map_err(err)?
-            .iter()
-            .map(|o| model.node(o.node).name.clone())
-            .collect();
-        if in_names != [input] {
-            return Err(Error::Model(format!(
-                "{shown}: inputs are {in_names:?}, the manifest says [\"{input}\"]"
-            )));
-        }
-        model
-            .set_input_fact(
-                0,
-                InferenceFact::dt_shape(
-                    f32::datum_type(),
-                    tvec![batch.to_dim(), input_width.to_dim()],
-                ),
-            )
-            .map_err(err)?;
-        let out_names: Vec<String> = model
-            .output_outlets()
-            .map_err(err)?
-            .iter()
-            // Outputs are named by their ONNX tensor names (the outlet labels), not their nodes.
-            .map(|o| {
-                model
-                    .outlet_label(*o)
-                    .map(str::to_string)
-                    .unwrap_or_else(|| model.node(o.node).name.clone())
-            })
-            .collect();
-        if out_names.first().map(|s| s.as_str()) != Some(output) {
-            return Err(Error::Model(format!(
-                "{shown}: outputs are {out_names:?}, the manifest says `{output}`"
-            )));
-        }
-        let typed = model.into_optimized().map_err(err)?;
-        let fact = typed.output_fact(0).map_err(err)?.clone();
-        let dims: Vec<String> = fact.shape.iter().map(|d| d.to_string()).collect();
-        if fact.shape.len() != 2 || fact.shape[1] != output_width.to_dim() {
-            return Err(Error::Model(format!(
-                "{shown}: output shape {dims:?}, expected [N, {output_width}]"
-            )));
-        }
-        let plan = typed.into_runnable().map_err(err)?;
-        Ok(OnnxModel {
-            plan,
-            input_width,
-            output_width,
-        })
-    }
-
-    /// A fresh execution state; keep one per worker and reuse it across calls.
-    pub fn state(&self) -> Result<TypedSimpleState> {
-        Ok(self.plan.spawn()?)
-    }
-
-    /// Runs a batch of `n` rows; `input` holds `n * input_width` values, row-major.
-    pub fn run(&self, state: &mut TypedSimpleState, n: usize, input: &[f32]) -> Result<Vec<f32>> {
-        let mut out = Vec::new();
-        self.run_into(state, n, input, &mut out)?;
-        Ok(out)
-    }
-
-    /// As [`OnnxModel::run`], writing the `n * output_width` outputs into `out` (replacing its
-    /// contents) so that a caller running step after step reuses one buffer.
-    pub fn run_into(
-        &self,
-        state: &mut TypedSimpleState,
-        n: usize,
-        input: &[f32],
-        out: &mut Vec<f32>,
-    ) -> Result<()> {
-        debug_assert_eq!(input.len(), n * self.input_width);
-        let result = state.run(tvec![
-            Tensor::from_shape(&[n, self.input_width], input)?.into()
-        ])?;
-        clear_upper_vector_state();
-        let plain = result[0].try_as_plain_ram()?;
-        let view = plain.as_slice::<f32>()?;
-        if view.len() != n * self.output_width {
-            return Err(Error::Inference(format!(
-                "output has {} values, expected {}",
-                view.len(),
-                n * self.output_width
-            )));
-        }
-        out.clear();
-        out.extend_from_slice(view);
-        Ok(())
-    }
-
-    /// Width of the output rows.
-    pub fn output_width(&self) -> usize {
-        self.output_width
-    }
 }
 
 /// Everything the predictor needs: SIMP and the decoders, with the manifest they came from.

@@ -11,14 +11,21 @@ use crate::areas::N_AREAS;
 use crate::error::{Error, Result};
 use crate::features::N_SIMP_FEATURES;
 use crate::gmm::{Gmm2, RAW_PER_COMPONENT};
-use crate::models::{OnnxModel, SimpSpec};
+use crate::models::SimpSpec;
+use crate::net::Net;
 use crate::simp_calibration::{RawSimp, SimpCalibration};
 use std::path::Path;
+use std::sync::Arc;
+
+/// Values per SIMP output row with `n_components` components per area.
+pub fn output_width(n_components: usize) -> usize {
+    N_AREAS + N_AREAS * n_components * RAW_PER_COMPONENT
+}
 
 /// The loaded SIMP network and the calibration it is served with.
 #[derive(Debug, Clone)]
 pub struct Simp {
-    model: OnnxModel,
+    net: Arc<dyn Net>,
     n_components: usize,
     calibration: SimpCalibration,
 }
@@ -41,16 +48,34 @@ impl Simp {
                 spec.n_areas
             )));
         }
-        let width = N_AREAS + N_AREAS * spec.n_components * RAW_PER_COMPONENT;
-        let model = OnnxModel::load(
+        let net = crate::tract_net::load(
             &dir.join(&spec.file),
             (&spec.input, N_SIMP_FEATURES),
             &spec.output,
-            width,
+            output_width(spec.n_components),
         )?;
+        Simp::new(net, spec.n_components, calibration)
+    }
+
+    /// SIMP computed by `net` (rows of the SIMP features in, the layout above out), with
+    /// `n_components` mixture components per area.
+    pub fn new(
+        net: Arc<dyn Net>,
+        n_components: usize,
+        calibration: SimpCalibration,
+    ) -> Result<Simp> {
+        if net.input_width() != N_SIMP_FEATURES || net.output_width() != output_width(n_components)
+        {
+            return Err(Error::Model(format!(
+                "SIMP: a net of {} -> {} values, expected {N_SIMP_FEATURES} -> {}",
+                net.input_width(),
+                net.output_width(),
+                output_width(n_components)
+            )));
+        }
         Ok(Simp {
-            model,
-            n_components: spec.n_components,
+            net,
+            n_components,
             calibration,
         })
     }
@@ -76,8 +101,11 @@ impl Simp {
     /// Raw network output for a batch of feature rows (used by the golden-pair test).
     pub fn run_raw(&self, features: &[[f32; N_SIMP_FEATURES]]) -> Result<Vec<f32>> {
         let flat: Vec<f32> = features.iter().flatten().copied().collect();
-        let mut state = self.model.state()?;
-        self.model.run(&mut state, features.len(), &flat)
+        let mut out = Vec::new();
+        self.net
+            .session()?
+            .run_into(features.len(), &flat, &mut out)?;
+        Ok(out)
     }
 
     /// Runs SIMP on a batch of targets; `masks[i][a]` says whether area `a` exists for target `i`.
@@ -100,7 +128,7 @@ impl Simp {
             return Ok(vec![]);
         }
         let raw = self.run_raw(features)?;
-        let width = self.model.output_width();
+        let width = self.net.output_width();
         let per_area = self.n_components * RAW_PER_COMPONENT;
         Ok(raw
             .chunks_exact(width)

@@ -18,28 +18,16 @@ fn prepare_train_export_and_serve() {
     let prep = dir.path().join("prep");
     scenecast::data::prepare::prepare(&[csv], None, &prep, &Default::default()).unwrap();
     let out = dir.path().join("models");
-    let status = Command::new("python3")
-        .args([
-            "-m",
-            "scenecast_train.train",
-            "--max-steps",
-            "3",
-            "--max-epochs",
-            "1",
-            "--data",
-        ])
-        .arg(&prep)
-        .arg("--out")
-        .arg(&out)
-        .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/training"))
-        .output()
-        .expect("python3");
-    assert!(
-        status.status.success(),
-        "training failed:\n{}\n{}",
-        String::from_utf8_lossy(&status.stdout),
-        String::from_utf8_lossy(&status.stderr)
-    );
+    train(&[
+        "--max-steps".as_ref(),
+        "3".as_ref(),
+        "--max-epochs".as_ref(),
+        "1".as_ref(),
+        "--data".as_ref(),
+        prep.as_os_str(),
+        "--out".as_ref(),
+        out.as_os_str(),
+    ]);
     assert_eq!(models_check::check_golden(&out), 8);
     let set = std::sync::Arc::new(scenecast::models::ModelSet::load(&out).unwrap());
     assert!(set.manifest.trained);
