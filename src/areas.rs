@@ -1,4 +1,5 @@
-//! Dynamic Insertion Areas (paper Section III, DESIGN.md table) and the vehicles that bound them.
+//! Dynamic Insertion Areas (paper Section III; docs/design.md, "Insertion areas") and the
+//! vehicles that bound them.
 //!
 //! For the predicted vehicle P in lane L:
 //! - car4 is P's leader in lane L;
@@ -6,11 +7,11 @@
 //!   longitudinally, within [`NEIGHBOUR_RANGE_M`];
 //! - car1/car3 are the vehicles ahead of/behind car2, car5/car7 ahead of/behind car6.
 //!
-//! Missing reference vehicles (DESIGN.md asks us to decide): an adjacent lane that exists but has
-//! no vehicle within range is one open gap. It is offered as the *pass* area (2 or 4) against a
-//! virtual reference vehicle placed [`NEIGHBOUR_RANGE_M`] behind P at P's speed in that lane's
-//! centre; the yield area (1 or 3) is masked. A missing leader makes area 5 follow a virtual
-//! leader [`NEIGHBOUR_RANGE_M`] ahead at P's speed. Virtual references are flagged in the
+//! Missing reference vehicles (the paper leaves it open; docs/design.md): an adjacent lane that
+//! exists but has no vehicle within range is one open gap. It is offered as the *pass* area (2 or
+//! 4) against a virtual reference vehicle placed [`NEIGHBOUR_RANGE_M`] behind P at P's speed in
+//! that lane's centre; the yield area (1 or 3) is masked. A missing leader makes area 5 follow a
+//! virtual leader [`NEIGHBOUR_RANGE_M`] ahead at P's speed. Virtual references are flagged in the
 //! response and produce the same features in training and serving, because both call this code.
 
 use crate::scene::{Scene, Vehicle};

@@ -148,6 +148,14 @@ impl Error {
         }
     }
 
+    /// An I/O error on `path`.
+    pub fn io(path: &std::path::Path, source: std::io::Error) -> Error {
+        Error::Io {
+            path: path.display().to_string(),
+            source,
+        }
+    }
+
     /// The field the error is about, when there is one.
     pub fn field_name(&self) -> Option<&str> {
         match self {

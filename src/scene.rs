@@ -1,6 +1,6 @@
 //! A snapshot of a highway scene: the road (lane markings) and the vehicles on it.
 //!
-//! Frame (DESIGN.md, "Frame and units"): `x` is lateral, metres from the left road edge,
+//! Frame (docs/design.md, "Frame and units"): `x` is lateral, metres from the left road edge,
 //! growing to the right; `y` is longitudinal, metres along the direction of travel, and is the
 //! position of the vehicle's *front* centre, as NGSIM's `Local_Y`. Lanes count from 1 at the left.
 //!

@@ -28,8 +28,8 @@ pub const WINDOW: usize = 40;
 pub const LANE_CHANGE_WINDOW: usize = 60;
 /// Frames a lane must be held on both sides of a crossing (1 s).
 pub const HOLD_FRAMES: usize = 10;
-/// Frame period (s).
-pub const DT: f64 = 0.1;
+/// Frame period (s): the models' step.
+pub use crate::sampler::DT;
 
 /// A smoothed track with lanes.
 #[derive(Debug, Clone)]

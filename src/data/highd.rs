@@ -17,8 +17,8 @@ use crate::error::{Error, Result};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-/// The NGSIM frame step (s).
-const DT: f64 = 0.1;
+// The NGSIM frame step is the models' step.
+use crate::sampler::DT;
 
 /// One driving direction of a recording, in our frame.
 #[derive(Debug, Clone, PartialEq)]

@@ -196,11 +196,9 @@ pub struct Summary {
     pub events: Vec<EventInfo>,
 }
 
-fn sha256_file(path: &Path) -> Result<String> {
-    let bytes = std::fs::read(path).map_err(|e| Error::Io {
-        path: path.display().to_string(),
-        source: e,
-    })?;
+/// SHA-256 of a file's bytes, in hex (the sources' fingerprints in `summary.json`).
+pub fn sha256_file(path: &Path) -> Result<String> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     Ok(hex(&Sha256::digest(&bytes)))
 }
 

@@ -42,7 +42,6 @@ use baselines::{Baseline, Crossing, Start};
 use metrics::{BinnedError, Calibration, SquaredError};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use sha2::{Digest, Sha256};
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::Arc;
@@ -675,21 +674,6 @@ struct SimpRow {
     lane_change: bool,
 }
 
-fn io_err(path: &Path, e: std::io::Error) -> Error {
-    Error::Io {
-        path: path.display().to_string(),
-        source: e,
-    }
-}
-
-fn sha256_file(path: &Path) -> Result<String> {
-    let bytes = std::fs::read(path).map_err(|e| io_err(path, e))?;
-    Ok(Sha256::digest(&bytes)
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect())
-}
-
 fn bad_data(path: &str, reason: String) -> Error {
     Error::Data {
         path: path.into(),
@@ -731,7 +715,7 @@ fn source_stem(path: &str) -> String {
 /// in `split` and finds the prediction cases.
 pub(crate) fn label_prepared(prepared: &Path, split: SplitFilter) -> Result<LabelledData> {
     let summary_path = prepared.join("summary.json");
-    let text = std::fs::read_to_string(&summary_path).map_err(|e| io_err(&summary_path, e))?;
+    let text = std::fs::read_to_string(&summary_path).map_err(|e| Error::io(&summary_path, e))?;
     let summary: PreparedSummary = serde_json::from_str(&text)
         .map_err(|e| bad_data(&summary_path.display().to_string(), e.to_string()))?;
     if summary.schema_version != features::SCHEMA_VERSION {
@@ -749,7 +733,9 @@ pub(crate) fn label_prepared(prepared: &Path, split: SplitFilter) -> Result<Labe
     for s in &summary.sources {
         let path = Path::new(&s.path);
         let road_path = road::beside(path);
-        if sha256_file(path)? != s.sha256 || sha256_file(&road_path)? != s.road_sha256 {
+        if crate::data::prepare::sha256_file(path)? != s.sha256
+            || crate::data::prepare::sha256_file(&road_path)? != s.road_sha256
+        {
             return Err(bad_data(
                 &s.path,
                 "file differs from the one `prepare` read (SHA-256 mismatch)".into(),

@@ -7,13 +7,6 @@ use crate::eval::baselines::Baseline;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-fn io_err(path: &Path, e: std::io::Error) -> Error {
-    Error::Io {
-        path: path.display().to_string(),
-        source: e,
-    }
-}
-
 fn f2(v: Option<f64>) -> String {
     v.map_or("-".into(), |v| format!("{v:.2}"))
 }
@@ -34,14 +27,14 @@ const QUANTITY: [&str; 4] = ["lateral pred", "lateral ref", "speed pred", "speed
 
 /// Writes `report.md`, `report.json` and the figures into `out`; returns the files written.
 pub fn write(report: &Report, out: &Path) -> Result<Vec<PathBuf>> {
-    std::fs::create_dir_all(out).map_err(|e| io_err(out, e))?;
+    std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
     let mut files = Vec::new();
     let json = out.join("report.json");
     let text = serde_json::to_string_pretty(report).map_err(|e| Error::Plot {
         path: json.display().to_string(),
         reason: e.to_string(),
     })?;
-    std::fs::write(&json, text + "\n").map_err(|e| io_err(&json, e))?;
+    std::fs::write(&json, text + "\n").map_err(|e| Error::io(&json, e))?;
     files.push(json);
     let fig = out.join("error_vs_horizon.svg");
     plots::error_vs_horizon(report, &fig)?;
@@ -58,7 +51,7 @@ pub fn write(report: &Report, out: &Path) -> Result<Vec<PathBuf>> {
         scene_files.push((title.clone(), name));
     }
     let md = out.join("report.md");
-    std::fs::write(&md, markdown(report, &scene_files)).map_err(|e| io_err(&md, e))?;
+    std::fs::write(&md, markdown(report, &scene_files)).map_err(|e| Error::io(&md, e))?;
     files.push(md);
     Ok(files)
 }

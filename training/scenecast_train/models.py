@@ -1,4 +1,4 @@
-"""Networks and losses (paper Section II and III-C; DESIGN.md)."""
+"""Networks and losses (paper Section II and III-C; docs/design.md)."""
 import copy
 import math
 
