@@ -311,6 +311,35 @@ impl IntoResponse for Error {
     }
 }
 
+impl AppState {
+    /// A state with no models yet (`/readyz` says 503 until `predictor` is set).
+    fn new(args: &ServeArgs) -> Arc<AppState> {
+        // One permit per decoder row; a budget past u32 (the most one acquire takes) is capped.
+        let budget_rows = args.compute_budget().min(u32::MAX as u64);
+        Arc::new(AppState {
+            predictor: OnceLock::new(),
+            load_error: OnceLock::new(),
+            permits: Arc::new(Semaphore::new(args.max_concurrent.max(1))),
+            budget: Arc::new(Semaphore::new(budget_rows as usize)),
+            budget_rows,
+            limits: args.limits(),
+            metrics: metrics_handle(),
+            args: args.clone(),
+            draining: Arc::new(AtomicBool::new(false)),
+        })
+    }
+}
+
+/// The service's routes and admission, configured by `args`, on models already loaded: what
+/// [`run`] serves behind its connection handling. Tests drive it without a socket
+/// (`tower::ServiceExt::oneshot`); the header timeout, the connection cap and the drain live in
+/// the connection layer (`connections`), not here.
+pub fn app(args: &ServeArgs, predictor: Arc<Predictor>) -> Router {
+    let state = AppState::new(args);
+    let _ = state.predictor.set(predictor);
+    router(state)
+}
+
 /// Builds the router on a state whose models may still be loading.
 fn router(state: Arc<AppState>) -> Router {
     // 5xx other than 503 are logged where they are mapped; the trace layer stays quiet on them.
@@ -615,19 +644,7 @@ pub async fn run(
     listener: tokio::net::TcpListener,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> anyhow::Result<()> {
-    // One permit per decoder row; a budget past u32 (the most one acquire takes) is capped.
-    let budget_rows = args.compute_budget().min(u32::MAX as u64);
-    let state = Arc::new(AppState {
-        predictor: OnceLock::new(),
-        load_error: OnceLock::new(),
-        permits: Arc::new(Semaphore::new(args.max_concurrent.max(1))),
-        budget: Arc::new(Semaphore::new(budget_rows as usize)),
-        budget_rows,
-        limits: args.limits(),
-        metrics: metrics_handle(),
-        args: args.clone(),
-        draining: Arc::new(AtomicBool::new(false)),
-    });
+    let state = AppState::new(&args);
     let loader = state.clone();
     tokio::task::spawn_blocking(move || {
         let t0 = Instant::now();

@@ -1,0 +1,111 @@
+//! The router without a socket: `server::app` on the test models, driven request by request with
+//! `tower::ServiceExt::oneshot` (what the connection layer adds — header timeouts, the
+//! connection cap, the drain — is tested on a real server in tests/reliability.rs).
+
+mod common;
+
+use axum::body::Body;
+use axum::http::{Request, StatusCode, header};
+use http_body_util::BodyExt;
+use scenecast::models::ModelSet;
+use scenecast::predictor::Predictor;
+use scenecast::server::{ServeArgs, app};
+use serde_json::{Value, json};
+use std::sync::{Arc, OnceLock};
+use tower::ServiceExt;
+
+fn predictor() -> Arc<Predictor> {
+    static P: OnceLock<Arc<Predictor>> = OnceLock::new();
+    P.get_or_init(|| {
+        let models = Arc::new(ModelSet::load(&common::models_dir()).unwrap());
+        Arc::new(Predictor::new(models, 2).unwrap())
+    })
+    .clone()
+}
+
+/// Sends one request to a fresh router with the default configuration.
+async fn send(req: Request<Body>) -> (StatusCode, Value) {
+    let mut args = ServeArgs::defaults();
+    args.deadline_ms = 30_000; // debug builds on a shared machine
+    let resp = app(&args, predictor()).oneshot(req).await.unwrap();
+    let status = resp.status();
+    let bytes = resp.into_body().collect().await.unwrap().to_bytes();
+    let body = serde_json::from_slice(&bytes)
+        .unwrap_or(Value::String(String::from_utf8_lossy(&bytes).into_owned()));
+    (status, body)
+}
+
+fn post(body: &Value) -> Request<Body> {
+    Request::post("/predict")
+        .header(header::CONTENT_TYPE, "application/json")
+        .body(Body::from(serde_json::to_vec(body).unwrap()))
+        .unwrap()
+}
+
+#[tokio::test]
+async fn ready_and_healthy_with_models_loaded() {
+    let (s, b) = send(Request::get("/healthz").body(Body::empty()).unwrap()).await;
+    assert_eq!((s, &b["status"]), (StatusCode::OK, &json!("ok")));
+    let (s, b) = send(Request::get("/readyz").body(Body::empty()).unwrap()).await;
+    assert_eq!(s, StatusCode::OK);
+    assert_eq!(b["status"], "ready");
+    assert_eq!(
+        b["model_version"],
+        predictor().models().manifest.model_version
+    );
+}
+
+#[tokio::test]
+async fn the_same_seed_gives_the_same_prediction() {
+    let body = json!({"scene": common::scene(), "targets": [1], "samples": 16, "seed": 9});
+    let (s1, a) = send(post(&body)).await;
+    let (s2, b) = send(post(&body)).await;
+    assert_eq!((s1, s2), (StatusCode::OK, StatusCode::OK));
+    assert_eq!(common::strip_timing(a.clone()), common::strip_timing(b));
+    assert_eq!(a["predictions"][0]["id"], 1);
+    assert_eq!(a["seed"], 9);
+}
+
+#[tokio::test]
+async fn a_bad_scene_is_422_naming_the_field() {
+    let mut scene = common::scene();
+    scene["vehicles"][0]["speed"] = json!(-5.0);
+    let (s, b) = send(post(&json!({"scene": scene}))).await;
+    assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY, "{b}");
+    assert_eq!(b["error"]["kind"], "invalid_field");
+    assert!(
+        b["error"]["field"].as_str().unwrap().contains("speed"),
+        "{b}"
+    );
+}
+
+#[tokio::test]
+async fn wrong_content_type_unknown_path_and_method_are_refused_in_json() {
+    let req = Request::post("/predict")
+        .header(header::CONTENT_TYPE, "text/plain")
+        .body(Body::from("{}"))
+        .unwrap();
+    let (s, b) = send(req).await;
+    assert_eq!(s, StatusCode::UNSUPPORTED_MEDIA_TYPE);
+    assert_eq!(b["error"]["kind"], "unsupported_media_type");
+    let (s, b) = send(Request::get("/nope").body(Body::empty()).unwrap()).await;
+    assert_eq!(
+        (s, &b["error"]["kind"]),
+        (StatusCode::NOT_FOUND, &json!("not_found"))
+    );
+    let (s, _) = send(Request::get("/predict").body(Body::empty()).unwrap()).await;
+    assert_eq!(s, StatusCode::METHOD_NOT_ALLOWED);
+}
+
+#[tokio::test]
+async fn metrics_count_what_the_router_answered() {
+    let _ = send(Request::get("/nope").body(Body::empty()).unwrap()).await;
+    let (s, text) = send(Request::get("/metrics").body(Body::empty()).unwrap()).await;
+    assert_eq!(s, StatusCode::OK);
+    let text = text.as_str().unwrap().to_string();
+    assert!(
+        text.lines()
+            .any(|l| l.starts_with("scenecast_http_responses_total") && l.contains("404")),
+        "{text}"
+    );
+}
