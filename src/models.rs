@@ -212,6 +212,41 @@ impl ModelSet {
         })
     }
 
+    /// Models from networks already made (another runtime, or functions in tests): a manifest
+    /// of this build's schema, named `model_version`, with no calibration, training ranges or
+    /// ablation decoders.
+    pub fn from_nets(
+        model_version: &str,
+        simp: Simp,
+        decoders: BTreeMap<MotionModel, Decoder>,
+    ) -> ModelSet {
+        let manifest = Manifest {
+            schema_version: SCHEMA_VERSION,
+            model_version: model_version.into(),
+            trained: false,
+            feature_names: SIMP_FEATURES.iter().map(|s| s.to_string()).collect(),
+            simp: SimpSpec {
+                file: String::new(),
+                input: String::new(),
+                output: String::new(),
+                n_areas: crate::areas::N_AREAS,
+                n_components: simp.n_components(),
+            },
+            decoders: BTreeMap::new(),
+            paper_decoders: BTreeMap::new(),
+            simp_calibration: None,
+            training_ranges: None,
+            extra: BTreeMap::new(),
+        };
+        ModelSet {
+            manifest,
+            dir: PathBuf::new(),
+            simp,
+            decoders,
+            paper_decoders: BTreeMap::new(),
+        }
+    }
+
     /// The same models with SIMP served under another calibration.
     pub fn with_simp_calibration(&self, calibration: SimpCalibration) -> ModelSet {
         ModelSet {

@@ -73,10 +73,26 @@ impl Predictor {
 
     /// [`Predictor::predict`] that stops with `Error::Cancelled` soon after `cancel` is raised:
     /// no worker starts a job, and running jobs stop at their next roll-out step.
+    ///
+    /// Four phases: `plan` (areas, features, one SIMP call, samples per area), `pack` and
+    /// `schedule` (groups sharing decoder calls, longest first), the workers' `run`, and
+    /// `assemble` (the response).
     pub fn predict_until(&self, req: &ValidRequest, cancel: &Cancel) -> Result<PredictResponse> {
         let started = Instant::now();
+        let (plans, flagged) = self.plan(req)?;
+        let groups = pack(&plans);
+        let jobs = schedule(&plans, &groups, req.horizon_steps);
+        let (sampled, described) = self.run(req, &plans, &groups, &jobs, cancel)?;
+        let mut response = assemble(req, &plans, sampled, described, flagged);
+        response.model_version = self.models.manifest.model_version.clone();
+        response.compute_ms = started.elapsed().as_secs_f64() * 1e3;
+        Ok(response)
+    }
+
+    /// Areas and features of every target, one batched SIMP call, the out-of-distribution flags
+    /// and the samples of each area.
+    fn plan(&self, req: &ValidRequest) -> Result<(Vec<TargetPlan>, Vec<Vec<OutOfRange>>)> {
         let scene = &req.scene;
-        // Areas and features for every target, then one batched SIMP call.
         let mut feats = Vec::with_capacity(req.targets.len());
         let mut masks = Vec::with_capacity(req.targets.len());
         let mut prepared = Vec::with_capacity(req.targets.len());
@@ -95,7 +111,7 @@ impl Predictor {
             Some(r) => feats.iter().map(|x| r.flag(x)).collect(),
             None => vec![vec![]; feats.len()],
         };
-        let plans: Vec<TargetPlan> = prepared
+        let plans = prepared
             .into_iter()
             .zip(outs)
             .map(|((p, areas), simp)| {
@@ -110,58 +126,18 @@ impl Predictor {
                 }
             })
             .collect();
+        Ok((plans, flagged))
+    }
 
-        // One task per (target, area) with samples. Tasks of the same motion model are packed
-        // into groups of at most GROUP_ROWS samples that share every decoder call; the packing
-        // depends only on the request, never on the worker count, so neither do the results.
-        let mut tasks: Vec<(usize, usize)> = plans
-            .iter()
-            .enumerate()
-            .flat_map(|(t, plan)| {
-                (0..N_AREAS)
-                    .filter(move |&a| plan.n[a] > 0)
-                    .map(move |a| (t, a))
-            })
-            .collect();
-        tasks.sort_by_key(|&(t, a)| (plans[t].areas[a].area.model(), t, a));
-        let mut groups: Vec<Vec<(usize, usize)>> = Vec::new();
-        let mut rows = 0;
-        for &(t, a) in &tasks {
-            let model = plans[t].areas[a].area.model();
-            let fits = groups.last().is_some_and(|g| {
-                let (t0, a0) = g[0];
-                plans[t0].areas[a0].area.model() == model && rows + plans[t].n[a] <= GROUP_ROWS
-            });
-            if !fits {
-                groups.push(Vec::new());
-                rows = 0;
-            }
-            rows += plans[t].n[a];
-            if let Some(g) = groups.last_mut() {
-                g.push((t, a));
-            }
-        }
-        // Longest groups first, each worker taking the next one when it is free (greedy
-        // longest-processing-time): the keep group of a single target, which rolls out the whole
-        // horizon, starts at once instead of queueing behind short lane-change groups.
-        let cost: Vec<f64> = groups
-            .iter()
-            .map(|g| {
-                g.iter()
-                    .map(|&(t, a)| expected_rows(&plans[t], a, req.horizon_steps))
-                    .sum()
-            })
-            .collect();
-        let mut order: Vec<usize> = (0..groups.len()).collect();
-        order.sort_by(|&i, &j| cost[j].total_cmp(&cost[i]).then(i.cmp(&j)));
-        // The queue: the groups longest first, then one job per target describing its areas
-        // (distributions, quantiles), which needs no samples and fills the gap while the last
-        // groups finish.
-        let jobs: Vec<Job> = order
-            .iter()
-            .map(|&g| Job::Group(g))
-            .chain((0..plans.len()).map(Job::Describe))
-            .collect();
+    /// Runs the jobs on the worker pool: each group's samples and each target's description.
+    fn run(
+        &self,
+        req: &ValidRequest,
+        plans: &[TargetPlan],
+        groups: &[Group],
+        jobs: &[Job],
+        cancel: &Cancel,
+    ) -> Result<(Sampled, Vec<Vec<AreaPrediction>>)> {
         let next = AtomicUsize::new(0);
         let group_out: Vec<Mutex<Option<Result<Vec<SampledArea>>>>> =
             groups.iter().map(|_| Mutex::new(None)).collect();
@@ -227,7 +203,7 @@ impl Predictor {
         });
         cancel.check()?;
         let stopped = || Error::Inference("a sampling worker stopped".into());
-        let mut sampled: Vec<Vec<Option<SampledArea>>> = plans
+        let mut sampled: Sampled = plans
             .iter()
             .map(|_| (0..N_AREAS).map(|_| None).collect())
             .collect();
@@ -237,43 +213,121 @@ impl Predictor {
                 sampled[t][a] = Some(s);
             }
         }
-        let mut predictions = Vec::with_capacity(plans.len());
-        let mut total = Redraws::default();
-        for (((plan, slot), samples), ood) in plans.iter().zip(described).zip(sampled).zip(flagged)
-        {
-            let mut areas = slot.into_inner().ok().flatten().ok_or_else(stopped)?;
-            let mut redraws = Redraws::default();
-            for (p, s) in areas.iter_mut().zip(samples) {
-                if !p.exists {
-                    continue;
-                }
-                // An existing area without samples reports empty ones.
-                let s = s.unwrap_or_else(|| sampled_area(None, &req.output));
-                redraws.add(&s.redraws);
-                p.redraws = Some(s.redraws);
-                p.summary = s.summary;
-                p.samples = s.samples;
-            }
-            total.add(&redraws);
-            predictions.push(TargetPrediction {
-                id: plan.id,
-                lane: plan.lane,
-                areas,
-                redraws,
-                out_of_distribution: ood,
-            });
-        }
-        Ok(PredictResponse {
-            model_version: self.models.manifest.model_version.clone(),
-            schema_version: SCHEMA_VERSION,
-            seed: req.seed,
-            dt: DT,
-            horizon: req.horizon_steps as f64 * DT,
-            samples: req.samples,
-            predictions,
-            redraws: total,
-            compute_ms: started.elapsed().as_secs_f64() * 1e3,
+        let described = described
+            .into_iter()
+            .map(|slot| slot.into_inner().ok().flatten().ok_or_else(stopped))
+            .collect::<Result<_>>()?;
+        Ok((sampled, described))
+    }
+}
+
+/// (target, area) tasks whose samples share every decoder call.
+type Group = Vec<(usize, usize)>;
+
+/// Per target and area, what its group produced (`None`: no samples).
+type Sampled = Vec<Vec<Option<SampledArea>>>;
+
+/// One task per (target, area) with samples, packed into groups of one motion model and at most
+/// `GROUP_ROWS` samples. The packing depends only on the request, never on the worker count, so
+/// neither do the results.
+fn pack(plans: &[TargetPlan]) -> Vec<Group> {
+    let mut tasks: Vec<(usize, usize)> = plans
+        .iter()
+        .enumerate()
+        .flat_map(|(t, plan)| {
+            (0..N_AREAS)
+                .filter(move |&a| plan.n[a] > 0)
+                .map(move |a| (t, a))
         })
+        .collect();
+    tasks.sort_by_key(|&(t, a)| (plans[t].areas[a].area.model(), t, a));
+    let mut groups: Vec<Group> = Vec::new();
+    let mut rows = 0;
+    for &(t, a) in &tasks {
+        let model = plans[t].areas[a].area.model();
+        let fits = groups.last().is_some_and(|g| {
+            let (t0, a0) = g[0];
+            plans[t0].areas[a0].area.model() == model && rows + plans[t].n[a] <= GROUP_ROWS
+        });
+        if !fits {
+            groups.push(Vec::new());
+            rows = 0;
+        }
+        rows += plans[t].n[a];
+        if let Some(g) = groups.last_mut() {
+            g.push((t, a));
+        }
+    }
+    groups
+}
+
+/// The queue: the groups longest first, each worker taking the next one when it is free
+/// (greedy longest-processing-time: the keep group of a single target, which rolls out the
+/// whole horizon, starts at once instead of queueing behind short lane-change groups); then one
+/// job per target describing its areas (distributions, quantiles), which needs no samples and
+/// fills the gap while the last groups finish.
+fn schedule(plans: &[TargetPlan], groups: &[Group], horizon_steps: usize) -> Vec<Job> {
+    let cost: Vec<f64> = groups
+        .iter()
+        .map(|g| {
+            g.iter()
+                .map(|&(t, a)| expected_rows(&plans[t], a, horizon_steps))
+                .sum()
+        })
+        .collect();
+    let mut order: Vec<usize> = (0..groups.len()).collect();
+    order.sort_by(|&i, &j| cost[j].total_cmp(&cost[i]).then(i.cmp(&j)));
+    order
+        .into_iter()
+        .map(Job::Group)
+        .chain((0..plans.len()).map(Job::Describe))
+        .collect()
+}
+
+/// The response from the plans, the samples and the descriptions (model version and compute
+/// time are the caller's).
+fn assemble(
+    req: &ValidRequest,
+    plans: &[TargetPlan],
+    sampled: Sampled,
+    described: Vec<Vec<AreaPrediction>>,
+    flagged: Vec<Vec<OutOfRange>>,
+) -> PredictResponse {
+    let mut predictions = Vec::with_capacity(plans.len());
+    let mut total = Redraws::default();
+    for (((plan, mut areas), samples), ood) in plans.iter().zip(described).zip(sampled).zip(flagged)
+    {
+        let mut redraws = Redraws::default();
+        for (p, s) in areas.iter_mut().zip(samples) {
+            if !p.exists {
+                continue;
+            }
+            // An existing area without samples reports empty ones.
+            let s = s.unwrap_or_else(|| sampled_area(None, &req.output));
+            redraws.add(&s.redraws);
+            p.redraws = Some(s.redraws);
+            p.summary = s.summary;
+            p.samples = s.samples;
+        }
+        total.add(&redraws);
+        predictions.push(TargetPrediction {
+            id: plan.id,
+            lane: plan.lane,
+            areas,
+            redraws,
+            out_of_distribution: ood,
+        });
+    }
+    PredictResponse {
+        model_version: String::new(),
+        schema_version: SCHEMA_VERSION,
+        seed: req.seed,
+        dt: DT,
+        horizon: req.horizon_steps as f64 * DT,
+        samples: req.samples,
+        predictions,
+        redraws: total,
+        compute_ms: 0.0,
     }
 }
 
@@ -387,5 +441,130 @@ fn sample_json(t: &Trajectory, out: &OutputOptions) -> Sample {
         insertion_step: t.insertion_step.map(|k| k as u32),
         pred: track(&t.pred, out),
         reference: out.include_reference.then(|| track(&t.reference, out)),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cvae::Decoder;
+    use crate::features::{N_ACTION, N_LATENT, N_SIMP_FEATURES, StateLayout};
+    use crate::net::RowFn;
+    use crate::simp::Simp;
+    use std::collections::{BTreeMap, BTreeSet};
+
+    /// A predictor on function nets: SIMP weights every area alike (TTLC 2 s), the decoders do
+    /// nothing.
+    fn predictor() -> Predictor {
+        let simp = RowFn::new(
+            N_SIMP_FEATURES,
+            crate::simp::output_width(1),
+            |_x: &[f32], y: &mut [f32]| {
+                y.fill(0.0);
+                for a in 0..N_AREAS {
+                    y[N_AREAS + a * 6 + 2] = 2.0;
+                }
+            },
+        );
+        let simp = Simp::new(Arc::new(simp), 1, Default::default()).unwrap();
+        let decoders = [MotionModel::Yield, MotionModel::Pass, MotionModel::Keep]
+            .into_iter()
+            .map(|m| {
+                let w = features::condition_len(m, StateLayout::Lateral) + N_LATENT;
+                let net = RowFn::new(w, N_ACTION, |_x: &[f32], y: &mut [f32]| y.fill(0.0));
+                (
+                    m,
+                    Decoder::new(m, StateLayout::Lateral, Arc::new(net)).unwrap(),
+                )
+            })
+            .collect::<BTreeMap<_, _>>();
+        let models = ModelSet::from_nets("fn", simp, decoders);
+        Predictor::new(Arc::new(models), 2).unwrap()
+    }
+
+    /// 30 vehicles over five lanes, every one a target, `samples` each.
+    fn request(samples: usize) -> ValidRequest {
+        let vehicles: Vec<serde_json::Value> = (0..30)
+            .map(|i| {
+                let lane = (i % 5) as f64;
+                serde_json::json!({"id": i + 1, "x": 1.8 + 3.6 * lane,
+                                   "y": 10.0 * (i / 5) as f64 + 2.0 * lane, "speed": 15.0})
+            })
+            .collect();
+        let body = serde_json::json!({
+            "scene": {"road": {"lane_markings": [0.0, 3.6, 7.2, 10.8, 14.4, 18.0]}, "vehicles": vehicles},
+            "samples": samples, "seed": 1});
+        crate::api::PredictRequest::from_json(&serde_json::to_vec(&body).unwrap())
+            .unwrap()
+            .validate(&Default::default())
+            .unwrap()
+    }
+
+    #[test]
+    fn groups_hold_one_motion_model_each_task_once_and_at_most_group_rows() {
+        let p = predictor();
+        let req = request(128);
+        let (plans, _) = p.plan(&req).unwrap();
+        let groups = pack(&plans);
+        let mut seen = BTreeSet::new();
+        for g in &groups {
+            let model = |&(t, a): &(usize, usize)| plans[t].areas[a].area.model();
+            assert!(g.iter().all(|x| model(x) == model(&g[0])));
+            let rows: usize = g.iter().map(|&(t, a)| plans[t].n[a]).sum();
+            // A single task larger than a group is a group of its own.
+            assert!(
+                rows <= GROUP_ROWS || g.len() == 1,
+                "{rows} rows in {} tasks",
+                g.len()
+            );
+            for &x in g {
+                assert!(seen.insert(x), "{x:?} twice");
+            }
+        }
+        let want: BTreeSet<_> = plans
+            .iter()
+            .enumerate()
+            .flat_map(|(t, pl)| {
+                (0..N_AREAS)
+                    .filter(move |&a| pl.n[a] > 0)
+                    .map(move |a| (t, a))
+            })
+            .collect();
+        assert_eq!(seen, want);
+        // 30 targets x 128 samples need more than one group per motion model.
+        assert!(groups.len() > 3, "{} groups", groups.len());
+    }
+
+    #[test]
+    fn the_schedule_runs_the_costliest_groups_first_then_describes_every_target() {
+        let p = predictor();
+        let req = request(64);
+        let (plans, _) = p.plan(&req).unwrap();
+        let groups = pack(&plans);
+        let jobs = schedule(&plans, &groups, req.horizon_steps);
+        assert_eq!(jobs.len(), groups.len() + plans.len());
+        let cost = |g: usize| -> f64 {
+            groups[g]
+                .iter()
+                .map(|&(t, a)| expected_rows(&plans[t], a, req.horizon_steps))
+                .sum()
+        };
+        let order: Vec<usize> = jobs
+            .iter()
+            .take(groups.len())
+            .map(|j| match j {
+                Job::Group(g) => *g,
+                Job::Describe(_) => panic!("a describe job before the groups"),
+            })
+            .collect();
+        assert!(order.windows(2).all(|w| cost(w[0]) >= cost(w[1])));
+        let described: Vec<usize> = jobs[groups.len()..]
+            .iter()
+            .map(|j| match j {
+                Job::Describe(t) => *t,
+                Job::Group(_) => panic!("a group after the describe jobs"),
+            })
+            .collect();
+        assert_eq!(described, (0..plans.len()).collect::<Vec<_>>());
     }
 }

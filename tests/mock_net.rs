@@ -7,7 +7,7 @@ mod common;
 use scenecast::areas::{MotionModel, N_AREAS};
 use scenecast::cvae::Decoder;
 use scenecast::features::{self, N_ACTION, N_LATENT, N_SIMP_FEATURES, StateLayout};
-use scenecast::models::{Manifest, ModelSet, SimpSpec};
+use scenecast::models::ModelSet;
 use scenecast::net::{Net, RowFn};
 use scenecast::predictor::Predictor;
 use scenecast::sampler;
@@ -57,34 +57,11 @@ fn mock_models(lateral: f32, destination: f32, spread: f32) -> Arc<ModelSet> {
         MotionModel::Keep,
         constant_decoder(MotionModel::Keep, [0.0; 4]),
     );
-    let manifest = Manifest {
-        schema_version: features::SCHEMA_VERSION,
-        model_version: format!("mock-{lateral}"),
-        trained: false,
-        feature_names: features::SIMP_FEATURES
-            .iter()
-            .map(|s| s.to_string())
-            .collect(),
-        simp: SimpSpec {
-            file: String::new(),
-            input: String::new(),
-            output: String::new(),
-            n_areas: N_AREAS,
-            n_components: 1,
-        },
-        decoders: BTreeMap::new(),
-        paper_decoders: BTreeMap::new(),
-        simp_calibration: None,
-        training_ranges: None,
-        extra: BTreeMap::new(),
-    };
-    Arc::new(ModelSet {
-        manifest,
-        dir: Default::default(),
-        simp: mock_simp(destination, spread),
+    Arc::new(ModelSet::from_nets(
+        &format!("mock-{lateral}"),
+        mock_simp(destination, spread),
         decoders,
-        paper_decoders: BTreeMap::new(),
-    })
+    ))
 }
 
 fn predict(models: &Arc<ModelSet>, workers: usize, body: Value) -> Value {
