@@ -269,11 +269,7 @@ fn pack(plans: &[TargetPlan]) -> Vec<Group> {
 fn schedule(plans: &[TargetPlan], groups: &[Group], horizon_steps: usize) -> Vec<Job> {
     let cost: Vec<f64> = groups
         .iter()
-        .map(|g| {
-            g.iter()
-                .map(|&(t, a)| expected_rows(&plans[t], a, horizon_steps))
-                .sum()
-        })
+        .map(|g| group_cost(plans, g, horizon_steps))
         .collect();
     let mut order: Vec<usize> = (0..groups.len()).collect();
     order.sort_by(|&i, &j| cost[j].total_cmp(&cost[i]).then(i.cmp(&j)));
@@ -329,6 +325,14 @@ fn assemble(
         redraws: total,
         compute_ms: 0.0,
     }
+}
+
+/// Decoder rows a group is expected to cost.
+fn group_cost(plans: &[TargetPlan], group: &Group, horizon_steps: usize) -> f64 {
+    group
+        .iter()
+        .map(|&(t, a)| expected_rows(&plans[t], a, horizon_steps))
+        .sum()
 }
 
 /// Decoder rows a task is expected to cost: every sample rolls out the whole horizon, a pass
@@ -543,12 +547,7 @@ mod tests {
         let groups = pack(&plans);
         let jobs = schedule(&plans, &groups, req.horizon_steps);
         assert_eq!(jobs.len(), groups.len() + plans.len());
-        let cost = |g: usize| -> f64 {
-            groups[g]
-                .iter()
-                .map(|&(t, a)| expected_rows(&plans[t], a, req.horizon_steps))
-                .sum()
-        };
+        let cost = |g: usize| group_cost(&plans, &groups[g], req.horizon_steps);
         let order: Vec<usize> = jobs
             .iter()
             .take(groups.len())
