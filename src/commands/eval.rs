@@ -1,0 +1,69 @@
+//! `scenecast eval`: held-out events -> the paper's Table I, baselines, probabilistic metrics and
+//! figures (see `eval`).
+
+use scenecast::models::ModelSet;
+use std::path::PathBuf;
+use std::sync::Arc;
+
+/// Arguments of `scenecast eval`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// Directory written by `prepare` (its sources are re-read and checked by hash).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Model directory.
+    #[arg(long, env = "SCENECAST_MODELS", default_value = "models")]
+    pub models: PathBuf,
+    /// Output directory for report.md, report.json and the SVG figures.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Events to evaluate.
+    #[arg(long, value_enum, default_value_t = scenecast::eval::SplitFilter::Test)]
+    pub split: scenecast::eval::SplitFilter,
+    /// Samples per case.
+    #[arg(long, default_value_t = 64)]
+    pub samples: usize,
+    /// K of minADE/minFDE.
+    #[arg(long, default_value_t = 10)]
+    pub k: usize,
+    /// Seed of every random stream.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Lane changes drawn like the paper's Fig. 3.
+    #[arg(long, default_value_t = 3)]
+    pub plot_events: usize,
+    /// Report title.
+    #[arg(long, default_value = "held-out events")]
+    pub title: String,
+}
+
+/// Runs the command.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let Args {
+        data,
+        models,
+        out,
+        split,
+        samples,
+        k,
+        seed,
+        plot_events,
+        title,
+    } = args;
+    anyhow::ensure!(samples > 0 && k > 0, "--samples and --k must be positive");
+    let set = Arc::new(ModelSet::load(&models)?);
+    let opts = scenecast::eval::EvalOptions {
+        split,
+        samples,
+        k,
+        seed,
+        plot_events,
+        title,
+        ..Default::default()
+    };
+    let report = scenecast::eval::evaluate(&data, set, &opts)?;
+    for f in scenecast::eval::report::write(&report, &out)? {
+        eprintln!("wrote {}", f.display());
+    }
+    Ok(())
+}
