@@ -171,66 +171,107 @@ impl PredictRequest {
         })
     }
 
-    /// Checks everything against the limits and the scene.
+    /// Checks everything against the limits and the scene, in this order: the scene, the
+    /// targets, the sizes (samples, horizon), the sampler's and the output's options, and what
+    /// the whole request may cost.
     pub fn validate(self, limits: &RequestLimits) -> Result<ValidRequest> {
         let scene = Scene::validate(self.scene, &limits.scene)?;
-        let targets = match self.targets {
-            None => scene.vehicles.iter().map(|v| v.id).collect::<Vec<_>>(),
-            Some(t) => {
-                if t.is_empty() {
+        let targets = check_targets(&scene, self.targets, limits)?;
+        check_sizes(self.samples, self.horizon, limits)?;
+        self.sampler.check()?;
+        self.output.check()?;
+        let valid = ValidRequest {
+            scene,
+            targets,
+            samples: self.samples,
+            horizon_steps: (self.horizon * crate::sampler::SAMPLING_RATE_HZ).round() as usize,
+            seed: self
+                .seed
+                .unwrap_or_else(|| rand::random::<u64>() & MAX_SERVER_SEED),
+            sampler: self.sampler,
+            output: self.output,
+        };
+        valid.check_cost(limits)?;
+        Ok(valid)
+    }
+}
+
+/// The targets: every vehicle when none are named; else each named once, present in the
+/// scene, and no more than the limit.
+fn check_targets(
+    scene: &Scene,
+    targets: Option<Vec<u64>>,
+    limits: &RequestLimits,
+) -> Result<Vec<u64>> {
+    let targets = match targets {
+        None => scene.vehicles.iter().map(|v| v.id).collect::<Vec<_>>(),
+        Some(t) => {
+            if t.is_empty() {
+                return Err(Error::field(
+                    "targets",
+                    "must name at least one vehicle (omit it to predict every vehicle)",
+                ));
+            }
+            let mut seen = std::collections::HashSet::new();
+            for (i, id) in t.iter().enumerate() {
+                if scene.get(*id).is_none() {
                     return Err(Error::field(
-                        "targets",
-                        "must name at least one vehicle (omit it to predict every vehicle)",
+                        format!("targets[{i}]"),
+                        format!("no vehicle with id {id} in the scene"),
                     ));
                 }
-                let mut seen = std::collections::HashSet::new();
-                for (i, id) in t.iter().enumerate() {
-                    if scene.get(*id).is_none() {
-                        return Err(Error::field(
-                            format!("targets[{i}]"),
-                            format!("no vehicle with id {id} in the scene"),
-                        ));
-                    }
-                    if !seen.insert(*id) {
-                        return Err(Error::field(
-                            format!("targets[{i}]"),
-                            format!("vehicle {id} is listed twice"),
-                        ));
-                    }
+                if !seen.insert(*id) {
+                    return Err(Error::field(
+                        format!("targets[{i}]"),
+                        format!("vehicle {id} is listed twice"),
+                    ));
                 }
-                t
             }
-        };
-        if targets.len() > limits.max_targets {
-            return Err(Error::limit(
-                "targets",
-                format!(
-                    "at most {} targets per request, got {}",
-                    limits.max_targets,
-                    targets.len()
-                ),
-            ));
+            t
         }
-        if self.samples == 0 || self.samples > limits.max_samples {
-            return Err(Error::limit(
-                "samples",
-                format!(
-                    "must be between 1 and {}, got {}",
-                    limits.max_samples, self.samples
-                ),
-            ));
-        }
-        if !self.horizon.is_finite() || self.horizon < 0.1 || self.horizon > limits.max_horizon {
-            return Err(Error::limit(
-                "horizon",
-                format!(
-                    "must be between 0.1 and {} s, got {}",
-                    limits.max_horizon, self.horizon
-                ),
-            ));
-        }
-        let s = &self.sampler;
-        let checks: [(&str, bool, &str); 8] = [
+    };
+    if targets.len() > limits.max_targets {
+        return Err(Error::limit(
+            "targets",
+            format!(
+                "at most {} targets per request, got {}",
+                limits.max_targets,
+                targets.len()
+            ),
+        ));
+    }
+    Ok(targets)
+}
+
+/// N_s and the horizon within the limits.
+fn check_sizes(samples: usize, horizon: f64, limits: &RequestLimits) -> Result<()> {
+    if samples == 0 || samples > limits.max_samples {
+        return Err(Error::limit(
+            "samples",
+            format!(
+                "must be between 1 and {}, got {}",
+                limits.max_samples, samples
+            ),
+        ));
+    }
+    if !horizon.is_finite() || horizon < 0.1 || horizon > limits.max_horizon {
+        return Err(Error::limit(
+            "horizon",
+            format!(
+                "must be between 0.1 and {} s, got {}",
+                limits.max_horizon, horizon
+            ),
+        ));
+    }
+    Ok(())
+}
+
+impl SamplerOptions {
+    /// Every option within its documented bounds (openapi.yaml), naming the first that is not.
+    pub fn check(&self) -> Result<()> {
+        let s = self;
+        let in_range = |v: f64, lo: f64, hi: f64| v.is_finite() && v > lo && v <= hi;
+        let checks: [(&str, bool, &str); 10] = [
             (
                 "sampler.min_weight",
                 (0.0..1.0).contains(&s.min_weight),
@@ -263,56 +304,50 @@ impl PredictRequest {
             ),
             (
                 "sampler.limits.max_accel",
-                s.limits.max_accel.is_finite()
-                    && s.limits.max_accel > 0.0
-                    && s.limits.max_accel <= 20.0,
+                in_range(s.limits.max_accel, 0.0, 20.0),
                 "must be in (0, 20] m/s^2",
             ),
             (
                 "sampler.limits.max_decel",
-                s.limits.max_decel.is_finite()
-                    && s.limits.max_decel > 0.0
-                    && s.limits.max_decel <= 20.0,
+                in_range(s.limits.max_decel, 0.0, 20.0),
                 "must be in (0, 20] m/s^2",
             ),
-        ];
-        for (field, ok, reason) in checks {
-            if !ok {
-                return Err(Error::field(field, reason));
-            }
-        }
-        let a = s.limits.max_lateral_accel;
-        if !(a.is_finite() && a > 0.0 && a <= 20.0) {
-            return Err(Error::field(
+            (
                 "sampler.limits.max_lateral_accel",
+                in_range(s.limits.max_lateral_accel, 0.0, 20.0),
                 "must be in (0, 20] m/s^2",
-            ));
-        }
-        let l = s.limits.max_lateral_speed;
-        if !(l.is_finite() && l > 0.0 && l <= 10.0) {
-            return Err(Error::field(
+            ),
+            (
                 "sampler.limits.max_lateral_speed",
+                in_range(s.limits.max_lateral_speed, 0.0, 10.0),
                 "must be in (0, 10] m/s",
-            ));
+            ),
+        ];
+        match checks.into_iter().find(|c| !c.1) {
+            Some((field, _, reason)) => Err(Error::field(field, reason)),
+            None => Ok(()),
         }
-        if self.output.decimals.is_some_and(|d| d > MAX_DECIMALS) {
+    }
+}
+
+impl OutputOptions {
+    /// The output options within their bounds.
+    pub fn check(&self) -> Result<()> {
+        if self.decimals.is_some_and(|d| d > MAX_DECIMALS) {
             return Err(Error::field(
                 "output.decimals",
                 format!("must be between 0 and {MAX_DECIMALS}"),
             ));
         }
-        let valid = ValidRequest {
-            scene,
-            targets,
-            samples: self.samples,
-            horizon_steps: (self.horizon * crate::sampler::SAMPLING_RATE_HZ).round() as usize,
-            seed: self
-                .seed
-                .unwrap_or_else(|| rand::random::<u64>() & MAX_SERVER_SEED),
-            sampler: self.sampler,
-            output: self.output,
-        };
-        let rows = valid.worst_case_rows();
+        Ok(())
+    }
+}
+
+impl ValidRequest {
+    /// What the request may cost within the limits: its worst-case decoder rows and its
+    /// estimated response size.
+    fn check_cost(&self, limits: &RequestLimits) -> Result<()> {
+        let rows = self.worst_case_rows();
         if rows > limits.max_request_rows {
             return Err(Error::limit(
                 "samples",
@@ -322,7 +357,7 @@ impl PredictRequest {
                 ),
             ));
         }
-        let bytes = valid.estimated_response_bytes();
+        let bytes = self.estimated_response_bytes();
         if bytes > limits.max_response_bytes {
             return Err(Error::limit(
                 "output",
@@ -333,11 +368,9 @@ impl PredictRequest {
                 ),
             ));
         }
-        Ok(valid)
+        Ok(())
     }
-}
 
-impl ValidRequest {
     /// Decoder rows without any redraw: one per sample and step (a pass after its insertion
     /// costs two). What the workers really do, give or take the redraws.
     pub fn nominal_rows(&self) -> u64 {
