@@ -537,57 +537,115 @@ pub fn sample_area(
 /// random stream and draws in the same order as it would alone, so the result of a task does
 /// not depend on which tasks share its group. Stops with `Error::Cancelled` within a step once
 /// `cancel` is raised.
+///
+/// Rounds of whole-trajectory draws (at most `1 + max_sample_redraws`): `Group::start_round`
+/// draws T and starts every pending sample; each step `Group::collect_rows` lists the decoder
+/// rows, the two batches decode them, `Group::record_step` stores the points and checks the
+/// final state and the insertion; `Group::end_round` keeps what passed and queues the rest
+/// again; `Group::finish` returns the samples in task order.
 pub fn sample_group(
     tasks: &[AreaTask<'_>],
     decoders: Decoders<'_>,
     opts: &SamplerOptions,
     cancel: &Cancel,
 ) -> Result<Vec<AreaSamples>> {
-    let model = decoders.area.kind();
-    let is_keep = model == MotionModel::Keep;
+    let mut group = Group::new(tasks, decoders.area.kind());
     let mut area_session = decoders.area.session()?;
-    let mut keep_session = if is_keep {
+    let mut keep_session = if group.is_keep {
         None
     } else {
         Some(decoders.keep.session()?)
     };
-    let footprint = |a: &Agent| (a.length, a.width);
-    let mut runs: Vec<TaskRun> = tasks
-        .iter()
-        .filter_map(|task| {
-            let reference = task.area.reference?;
-            Some(TaskRun {
-                task,
-                reference,
-                new_leader: task.area.observed[1].filter(|_| !is_keep),
-                fp_pred: footprint(&task.pred),
-                fp_ref: footprint(&reference),
-                fp_leader: task.area.observed[1]
-                    .map(|a| footprint(&a))
-                    .unwrap_or((DEFAULT_LENGTH_M, DEFAULT_WIDTH_M)),
-                keep_geometry: LaneGeometry {
-                    side: 1.0,
-                    centre: task.area.target_lane_centre,
-                    mark: None,
-                },
-                ttlc: task.gmm.marginal_t(),
-                rng: ChaCha8Rng::seed_from_u64(task.seed),
-                redraws: Redraws::default(),
-                done: (0..task.n).map(|_| None).collect(),
-                pending: (0..task.n).collect(),
-                roll: Vec::new(),
-            })
-        })
-        .collect();
-
-    let mut change = Batch::default();
-    let mut follow = Batch::default();
     for round in 0..=opts.max_sample_redraws {
-        if runs.iter().all(|r| r.pending.is_empty()) {
+        if group.runs.iter().all(|r| r.pending.is_empty()) {
             break;
         }
         let last_round = round == opts.max_sample_redraws;
-        for run in runs.iter_mut() {
+        let max_steps = group.start_round(round, opts);
+        for j in 0..max_steps {
+            cancel.check()?;
+            let t_now = j as f64 * DT;
+            group.collect_rows(j);
+            if !group.change.rows.is_empty() {
+                group.change.run(
+                    decoders.area,
+                    &mut area_session,
+                    &mut group.runs,
+                    t_now,
+                    opts,
+                    cancel,
+                )?;
+            }
+            if !group.follow.rows.is_empty() {
+                let session = keep_session.as_mut().unwrap_or(&mut area_session);
+                group
+                    .follow
+                    .run(decoders.keep, session, &mut group.runs, t_now, opts, cancel)?;
+            }
+            group.record_step(j, last_round, opts);
+        }
+        group.end_round(last_round);
+    }
+    Ok(group.finish(tasks))
+}
+
+/// The tasks of one [`sample_group`] call and the two batches their rows go through.
+struct Group<'t, 'a> {
+    model: MotionModel,
+    is_keep: bool,
+    /// One per task that has a reference vehicle, in task order.
+    runs: Vec<TaskRun<'t, 'a>>,
+    /// Rows of the area's decoder (lane changes).
+    change: Batch,
+    /// Rows of the keep decoder (keep areas, and lane changes after their insertion).
+    follow: Batch,
+}
+
+impl<'t, 'a> Group<'t, 'a> {
+    fn new(tasks: &'t [AreaTask<'a>], model: MotionModel) -> Group<'t, 'a> {
+        let is_keep = model == MotionModel::Keep;
+        let footprint = |a: &Agent| (a.length, a.width);
+        let runs = tasks
+            .iter()
+            .filter_map(|task| {
+                let reference = task.area.reference?;
+                Some(TaskRun {
+                    task,
+                    reference,
+                    new_leader: task.area.observed[1].filter(|_| !is_keep),
+                    fp_pred: footprint(&task.pred),
+                    fp_ref: footprint(&reference),
+                    fp_leader: task.area.observed[1]
+                        .map(|a| footprint(&a))
+                        .unwrap_or((DEFAULT_LENGTH_M, DEFAULT_WIDTH_M)),
+                    keep_geometry: LaneGeometry {
+                        side: 1.0,
+                        centre: task.area.target_lane_centre,
+                        mark: None,
+                    },
+                    ttlc: task.gmm.marginal_t(),
+                    rng: ChaCha8Rng::seed_from_u64(task.seed),
+                    redraws: Redraws::default(),
+                    done: (0..task.n).map(|_| None).collect(),
+                    pending: (0..task.n).collect(),
+                    roll: Vec::new(),
+                })
+            })
+            .collect();
+        Group {
+            model,
+            is_keep,
+            runs,
+            change: Batch::default(),
+            follow: Batch::default(),
+        }
+    }
+
+    /// Draws T for every pending sample and starts its roll-out from the scene; returns the
+    /// longest horizon (in steps) among the tasks that roll out this round.
+    fn start_round(&mut self, round: u32, opts: &SamplerOptions) -> usize {
+        let is_keep = self.is_keep;
+        for run in self.runs.iter_mut() {
             let h = run.task.horizon_steps;
             let mut roll = Vec::with_capacity(run.pending.len());
             for _ in 0..run.pending.len() {
@@ -615,98 +673,96 @@ pub fn sample_group(
             }
             run.roll = roll;
         }
-        let max_steps = runs
+        self.runs
             .iter()
             .filter(|r| !r.roll.is_empty())
             .map(|r| r.task.horizon_steps)
             .max()
-            .unwrap_or(0);
-        for j in 0..max_steps {
-            cancel.check()?;
-            let t_now = j as f64 * DT;
-            change.rows.clear();
-            follow.rows.clear();
-            for (t, run) in runs.iter().enumerate() {
-                if j >= run.task.horizon_steps {
-                    continue;
-                }
-                for (i, r) in run.roll.iter().enumerate().filter(|(_, r)| !r.stopped) {
-                    match r.phase {
-                        Phase::Change => change.rows.push((t, i, Role::Change)),
-                        Phase::BehindReference => {
-                            follow.rows.push((t, i, Role::PredBehindReference))
-                        }
-                        Phase::BehindNewLeader => {
-                            follow.rows.push((t, i, Role::PredBehindLeader));
-                            follow.rows.push((t, i, Role::ReferenceBehindPred));
-                        }
-                    }
-                }
+            .unwrap_or(0)
+    }
+
+    /// The decoder rows of step `j`: a lane change's with the area's decoder until its
+    /// insertion, then the keep decoder's (after a pass, two rows: P behind its new leader and
+    /// the reference behind P).
+    fn collect_rows(&mut self, j: usize) {
+        self.change.rows.clear();
+        self.follow.rows.clear();
+        for (t, run) in self.runs.iter().enumerate() {
+            if j >= run.task.horizon_steps {
+                continue;
             }
-            if !change.rows.is_empty() {
-                change.run(
-                    decoders.area,
-                    &mut area_session,
-                    &mut runs,
-                    t_now,
-                    opts,
-                    cancel,
-                )?;
-            }
-            if !follow.rows.is_empty() {
-                let session = keep_session.as_mut().unwrap_or(&mut area_session);
-                follow.run(decoders.keep, session, &mut runs, t_now, opts, cancel)?;
-            }
-            for batch in [&change, &follow] {
-                for (k, &(t, i, role)) in batch.rows.iter().enumerate() {
-                    if let Some(n) = batch.next[k] {
-                        runs[t].roll[i].apply(role, &n);
+            for (i, r) in run.roll.iter().enumerate().filter(|(_, r)| !r.stopped) {
+                match r.phase {
+                    Phase::Change => self.change.rows.push((t, i, Role::Change)),
+                    Phase::BehindReference => {
+                        self.follow.rows.push((t, i, Role::PredBehindReference))
+                    }
+                    Phase::BehindNewLeader => {
+                        self.follow.rows.push((t, i, Role::PredBehindLeader));
+                        self.follow.rows.push((t, i, Role::ReferenceBehindPred));
                     }
                 }
-            }
-            let step = j + 1;
-            let t_then = step as f64 * DT;
-            for run in runs.iter_mut() {
-                if j >= run.task.horizon_steps {
-                    continue;
-                }
-                let geometry = run.task.area.geometry();
-                let mut roll = std::mem::take(&mut run.roll);
-                for r in roll.iter_mut().filter(|r| !r.stopped) {
-                    r.pred.push([r.p.x as f32, r.p.y as f32, r.p.v as f32]);
-                    r.reference.push([r.r.x as f32, r.r.y as f32, r.r.v as f32]);
-                    if r.check_step == Some(step) {
-                        let ys = r.p.y - r.r.y;
-                        if run.task.gmm.conditional_density_s_given_t(ys, r.ttlc)
-                            < opts.final_density_epsilon
-                        {
-                            r.failure.get_or_insert(Failure::FinalState);
-                        }
-                    }
-                    if r.phase == Phase::Change {
-                        let timed = !model.uses_time() || r.check_step.is_some_and(|c| step >= c);
-                        let crossed = geometry
-                            .mark
-                            .is_some_and(|m| geometry.side * (r.p.x - m) >= 0.0);
-                        if timed && crossed {
-                            r.inserted = Some(step);
-                            if model == MotionModel::Yield {
-                                r.phase = Phase::BehindReference;
-                            } else {
-                                r.phase = Phase::BehindNewLeader;
-                                r.l = run.leader_at(&r.p, t_then);
-                            }
-                        }
-                    }
-                    // A failed sample stops at once unless this is its last chance.
-                    if r.failure.is_some() && !last_round {
-                        r.stopped = true;
-                    }
-                }
-                run.roll = roll;
             }
         }
-        for run in runs.iter_mut() {
+    }
+
+    /// Applies the decoded states of step `j`, stores the points, checks the final state at T
+    /// and the insertion, and stops failed samples unless this is their last round.
+    fn record_step(&mut self, j: usize, last_round: bool, opts: &SamplerOptions) {
+        for batch in [&self.change, &self.follow] {
+            for (k, &(t, i, role)) in batch.rows.iter().enumerate() {
+                if let Some(n) = batch.next[k] {
+                    self.runs[t].roll[i].apply(role, &n);
+                }
+            }
+        }
+        let model = self.model;
+        let step = j + 1;
+        let t_then = step as f64 * DT;
+        for run in self.runs.iter_mut() {
+            if j >= run.task.horizon_steps {
+                continue;
+            }
+            let geometry = run.task.area.geometry();
+            let mut roll = std::mem::take(&mut run.roll);
+            for r in roll.iter_mut().filter(|r| !r.stopped) {
+                r.pred.push([r.p.x as f32, r.p.y as f32, r.p.v as f32]);
+                r.reference.push([r.r.x as f32, r.r.y as f32, r.r.v as f32]);
+                if r.check_step == Some(step) {
+                    let ys = r.p.y - r.r.y;
+                    if run.task.gmm.conditional_density_s_given_t(ys, r.ttlc)
+                        < opts.final_density_epsilon
+                    {
+                        r.failure.get_or_insert(Failure::FinalState);
+                    }
+                }
+                if r.phase == Phase::Change {
+                    let timed = !model.uses_time() || r.check_step.is_some_and(|c| step >= c);
+                    let crossed = geometry
+                        .mark
+                        .is_some_and(|m| geometry.side * (r.p.x - m) >= 0.0);
+                    if timed && crossed {
+                        r.inserted = Some(step);
+                        if model == MotionModel::Yield {
+                            r.phase = Phase::BehindReference;
+                        } else {
+                            r.phase = Phase::BehindNewLeader;
+                            r.l = run.leader_at(&r.p, t_then);
+                        }
+                    }
+                }
+                // A failed sample stops at once unless this is its last chance.
+                if r.failure.is_some() && !last_round {
+                    r.stopped = true;
+                }
+            }
+            run.roll = roll;
+        }
+    }
+
+    /// Keeps the samples that passed (or ran out of rounds) and queues the others again.
+    fn end_round(&mut self, last_round: bool) {
+        for run in self.runs.iter_mut() {
             let mut still = Vec::new();
             let roll = std::mem::take(&mut run.roll);
             let pending = std::mem::take(&mut run.pending);
@@ -728,35 +784,39 @@ pub fn sample_group(
             run.pending = still;
         }
     }
-    let mut runs_iter = runs.into_iter();
-    let mut out = Vec::with_capacity(tasks.len());
-    for task in tasks {
-        if task.area.reference.is_none() {
-            out.push(AreaSamples::default());
-            continue;
+
+    /// The samples of every task, in task order (none for a task without a reference).
+    fn finish(self, tasks: &[AreaTask<'_>]) -> Vec<AreaSamples> {
+        let mut runs_iter = self.runs.into_iter();
+        let mut out = Vec::with_capacity(tasks.len());
+        for task in tasks {
+            if task.area.reference.is_none() {
+                out.push(AreaSamples::default());
+                continue;
+            }
+            let Some(run) = runs_iter.next() else { break };
+            let samples = run
+                .done
+                .into_iter()
+                .flatten()
+                .map(|r| Trajectory {
+                    ttlc: r.ttlc,
+                    reached: r.check_step.is_some(),
+                    insertion_step: r.inserted,
+                    pred: r.pred,
+                    reference: r.reference,
+                    attempts: r.attempt,
+                    step_redraws: r.step_redraws,
+                })
+                .collect();
+            out.push(AreaSamples {
+                samples,
+                redraws: run.redraws,
+            });
         }
-        let Some(run) = runs_iter.next() else { break };
-        let samples = run
-            .done
-            .into_iter()
-            .flatten()
-            .map(|r| Trajectory {
-                ttlc: r.ttlc,
-                reached: r.check_step.is_some(),
-                insertion_step: r.inserted,
-                pred: r.pred,
-                reference: r.reference,
-                attempts: r.attempt,
-                step_redraws: r.step_redraws,
-            })
-            .collect();
-        out.push(AreaSamples {
-            samples,
-            redraws: run.redraws,
-        });
+        out.resize_with(tasks.len(), AreaSamples::default);
+        out
     }
-    out.resize_with(tasks.len(), AreaSamples::default);
-    Ok(out)
 }
 
 /// Per-step mean and covariance of P's position over the samples still running at that step.
