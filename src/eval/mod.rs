@@ -534,9 +534,9 @@ pub struct Report {
     /// Horizons (s).
     pub horizons: Vec<f64>,
     /// Per (row, horizon index).
-    pub models: BTreeMap<String, Vec<Option<ModelCell>>>,
+    pub models: ModelTable,
     /// Per (baseline, event row: keep, yield, pass, lane_changes) and horizon index.
-    pub baselines: BTreeMap<String, BTreeMap<String, Vec<Option<BaselineCell>>>>,
+    pub baselines: BaselineTable,
     /// The served prediction with K samples, per (event row: keep, yield, pass) and horizon.
     pub served: BTreeMap<String, Vec<Option<ServedCell>>>,
     /// Per model row: every (vehicle, quantity, horizon) cell against the better of constant
@@ -886,22 +886,87 @@ pub fn evaluate(prepared: &Path, models: Arc<ModelSet>, opts: &EvalOptions) -> R
     if opts.split == SplitFilter::Train && !trained_on_this_data {
         tracing::warn!("evaluating a train split the models were not trained on");
     }
+    let SimpPhase {
+        calibration,
+        simp_out,
+        simp,
+        simp_uncalibrated,
+        out_of_distribution,
+    } = simp_phase(&models, &summary, &simp_rows, opts)?;
+    let model_cells = model_cells(&models, &cases, &case_row, &simp_out, opts)?;
+    let (models_out, baselines_out) = tables(&model_cells, &baseline_cells(&cases));
+    let verdicts = Row::ALL
+        .into_iter()
+        .map(|r| {
+            (
+                row_key(r).to_string(),
+                verdict(r, &models_out, &baselines_out),
+            )
+        })
+        .collect();
+    let case_fold: Vec<Option<usize>> = case_row.iter().map(|&r| calibration.row_fold[r]).collect();
+    let predictors = Predictors::new(&models, &calibration)?;
+    let served = served_scores(&predictors, &cases, &case_fold, opts)?;
+    let scenes = scene_plots(&predictors, &cases, &case_event, &case_fold, opts)?;
+    Ok(Report {
+        verdicts,
+        title: opts.title.clone(),
+        prepared: prepared.display().to_string(),
+        data_sha256: summary.data_sha256,
+        trained_on_this_data,
+        trained_on_more,
+        split: opts.split,
+        model_version: models.manifest.model_version.clone(),
+        events: event_counts,
+        samples: opts.samples,
+        k: opts.k,
+        miss_threshold_m: opts.miss_threshold_m,
+        nll_regularisation: opts.nll_regularisation,
+        seed: opts.seed,
+        horizons: HORIZONS.to_vec(),
+        models: models_out,
+        baselines: baselines_out,
+        served,
+        simp,
+        simp_calibration: calibration.description,
+        simp_uncalibrated,
+        out_of_distribution,
+        seconds: started.elapsed().as_secs_f64(),
+        scenes,
+    })
+}
 
-    // SIMP once over every frame; the cases read their frame's output.
+/// What SIMP gives the evaluation: every frame's calibrated output (each real window with the
+/// calibration that did not see its fold) and the scores with and without the calibration.
+struct SimpPhase {
+    calibration: CalibrationUse,
+    simp_out: Vec<SimpOutput>,
+    simp: SimpMetrics,
+    simp_uncalibrated: SimpMetrics,
+    out_of_distribution: Option<(u64, BTreeMap<String, u64>)>,
+}
+
+/// SIMP once over every frame; the cases read their frame's output.
+fn simp_phase(
+    models: &ModelSet,
+    summary: &PreparedSummary,
+    simp_rows: &[SimpRow],
+    opts: &EvalOptions,
+) -> Result<SimpPhase> {
     let feats: Vec<[f32; N_SIMP_FEATURES]> = simp_rows.iter().map(|r| r.features).collect();
-    let calibration = CalibrationUse::new(&models, &summary, &simp_rows)?;
-    let raw = predict_raw_chunked(&models, &feats)?;
+    let calibration = CalibrationUse::new(models, summary, simp_rows)?;
+    let raw = predict_raw_chunked(models, &feats)?;
     let identity = SimpCalibration::default();
     let uncalibrated: Vec<SimpOutput> = raw
         .iter()
-        .zip(&simp_rows)
+        .zip(simp_rows)
         .map(|(raw, r)| identity.apply(raw.clone(), &r.mask))
         .collect();
-    let simp_uncalibrated = simp_metrics(&simp_rows, &uncalibrated, None, &opts.sampler);
+    let simp_uncalibrated = simp_metrics(simp_rows, &uncalibrated, None, &opts.sampler);
     drop(uncalibrated);
     let simp_out: Vec<SimpOutput> = raw
         .into_iter()
-        .zip(&simp_rows)
+        .zip(simp_rows)
         .zip(&calibration.row_fold)
         .map(|((raw, r), &fold)| calibration.of(fold).apply(raw, &r.mask))
         .collect();
@@ -909,12 +974,29 @@ pub fn evaluate(prepared: &Path, models: Arc<ModelSet>, opts: &EvalOptions) -> R
         .manifest
         .training_ranges
         .as_ref()
-        .map(|ranges| count_out_of_distribution(ranges, &simp_rows));
-    let prior = training_prior(&models);
-    let simp = simp_metrics(&simp_rows, &simp_out, prior.as_ref(), &opts.sampler);
+        .map(|ranges| count_out_of_distribution(ranges, simp_rows));
+    let prior = training_prior(models);
+    let simp = simp_metrics(simp_rows, &simp_out, prior.as_ref(), &opts.sampler);
 
-    // One sampling task per (case, row): the case's served row and its ablations, where the
-    // model directory has their decoders.
+    Ok(SimpPhase {
+        calibration,
+        simp_out,
+        simp,
+        simp_uncalibrated,
+        out_of_distribution,
+    })
+}
+
+/// Table I's cells of our models: one sampling task per (case, row) — the case's served row and
+/// its ablations, where the model directory has their decoders — packed into groups that share
+/// decoder calls, sampled in parallel and scored against the truth.
+fn model_cells(
+    models: &ModelSet,
+    cases: &[Case],
+    case_row: &[usize],
+    simp_out: &[SimpOutput],
+    opts: &EvalOptions,
+) -> Result<BTreeMap<(Row, usize), ModelCell>> {
     let mut tasks: Vec<(usize, Row)> = Vec::new();
     for (i, c) in cases.iter().enumerate() {
         for &r in c.row.sampled_for() {
@@ -974,9 +1056,14 @@ pub fn evaluate(prepared: &Path, models: Arc<ModelSet>, opts: &EvalOptions) -> R
                 .merge(&cell);
         }
     }
+    Ok(model_cells)
+}
+
+/// The kinematic baselines' cells on the same cases (lane-change rows also pooled).
+fn baseline_cells(cases: &[Case]) -> BTreeMap<(Baseline, &'static str, usize), BaselineCell> {
     let mut baseline_cells: BTreeMap<(Baseline, &'static str, usize), BaselineCell> =
         BTreeMap::new();
-    for c in &cases {
+    for c in cases {
         for b in Baseline::ALL {
             let cell = score_baseline(c, b);
             baseline_cells
@@ -991,7 +1078,19 @@ pub fn evaluate(prepared: &Path, models: Arc<ModelSet>, opts: &EvalOptions) -> R
             }
         }
     }
+    baseline_cells
+}
 
+/// Our cells by row key, one per horizon (the report's `models`).
+pub type ModelTable = BTreeMap<String, Vec<Option<ModelCell>>>;
+/// Each baseline's cells by row key, one per horizon (the report's `baselines`).
+pub type BaselineTable = BTreeMap<String, BTreeMap<String, Vec<Option<BaselineCell>>>>;
+
+/// The report's tables: per row key and horizon, our cells and each baseline's.
+fn tables(
+    model_cells: &BTreeMap<(Row, usize), ModelCell>,
+    baseline_cells: &BTreeMap<(Baseline, &'static str, usize), BaselineCell>,
+) -> (ModelTable, BaselineTable) {
     let mut models_out: BTreeMap<String, Vec<Option<ModelCell>>> = BTreeMap::new();
     for r in Row::ALL {
         models_out.insert(
@@ -1020,45 +1119,7 @@ pub fn evaluate(prepared: &Path, models: Arc<ModelSet>, opts: &EvalOptions) -> R
         baselines_out.insert(key, per);
     }
 
-    let verdicts = Row::ALL
-        .into_iter()
-        .map(|r| {
-            (
-                row_key(r).to_string(),
-                verdict(r, &models_out, &baselines_out),
-            )
-        })
-        .collect();
-    let case_fold: Vec<Option<usize>> = case_row.iter().map(|&r| calibration.row_fold[r]).collect();
-    let predictors = Predictors::new(&models, &calibration)?;
-    let served = served_scores(&predictors, &cases, &case_fold, opts)?;
-    let scenes = scene_plots(&predictors, &cases, &case_event, &case_fold, opts)?;
-    Ok(Report {
-        verdicts,
-        title: opts.title.clone(),
-        prepared: prepared.display().to_string(),
-        data_sha256: summary.data_sha256,
-        trained_on_this_data,
-        trained_on_more,
-        split: opts.split,
-        model_version: models.manifest.model_version.clone(),
-        events: event_counts,
-        samples: opts.samples,
-        k: opts.k,
-        miss_threshold_m: opts.miss_threshold_m,
-        nll_regularisation: opts.nll_regularisation,
-        seed: opts.seed,
-        horizons: HORIZONS.to_vec(),
-        models: models_out,
-        baselines: baselines_out,
-        served,
-        simp,
-        simp_calibration: calibration.description,
-        simp_uncalibrated,
-        out_of_distribution,
-        seconds: started.elapsed().as_secs_f64(),
-        scenes,
-    })
+    (models_out, baselines_out)
 }
 
 /// Whether the models were trained on the train split of this data's sources, so that its test
