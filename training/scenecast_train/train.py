@@ -121,6 +121,8 @@ def t(x, dtype=torch.float32):
 
 
 def train_simp(root, args, rng):
+    """SIMP trained and exported; returns the export, its training record, the held-out rows and
+    the training rows' features (their ranges go into the manifest)."""
     tr, te = finetune.simp_sets(root, args.folds, args.hold_out)
     fit_rows, val_rows = data.by_event_split(tr["event"], 0.1, args.seed)
     if args.init_from:
@@ -174,8 +176,7 @@ def train_simp(root, args, rng):
     info = {"history": history, "w1": w1, "w2": w2, "area_balance": args.area_balance, "held_out": metrics,
             "initialised_from": args.init_from and os.path.abspath(args.init_from),
             "normalisation": norm_record(data.summary(root)["feature_names"], x_mean, x_std)}
-    info["train_features"] = tr["features"]
-    return export, info, te
+    return export, info, te, tr["features"]
 
 
 def simp_metrics(export, d, m):
@@ -299,7 +300,7 @@ def main():
         if start["schema_version"] != summary["schema_version"] or start["feature_names"] != summary["feature_names"]:
             raise SystemExit(f"{args.init_from} has feature schema {start['schema_version']}, "
                              f"the data {summary['schema_version']}: prepare the data with the same scenecast")
-    simp, simp_info, simp_te = train_simp(args.data, args, rng)
+    simp, simp_info, simp_te, simp_train_features = train_simp(args.data, args, rng)
     export_onnx(simp, (torch.zeros(2, len(summary["feature_names"])),), os.path.join(args.out, "simp.onnx"), ["features"], "simp_out")
     feats = simp_te["features"][:8] if len(simp_te["area"]) >= 8 else data.simp(args.data, "train")["features"][:8]
     gold = {"simp": golden(simp, (t(feats),), ["features"], "simp_out")}
@@ -326,7 +327,7 @@ def main():
                 "condition_names": names, "latent_dim": LATENT}
         (decoders if layout == "lateral" else paper_decoders)[name] = spec
         training[key] = info
-    ranges = feature_ranges(simp_info.pop("train_features"), summary["feature_names"])
+    ranges = feature_ranges(simp_train_features, summary["feature_names"])
     if args.init_from:
         ranges = finetune.merged_ranges(args.init_from, ranges)
     for name, g in gold.items():
