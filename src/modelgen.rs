@@ -326,14 +326,10 @@ fn decoder_model(spec: &GenSpec, kind: MotionModel, layout: StateLayout, seed: u
 
 /// Writes SIMP, the four decoders and `manifest.json` into `dir`.
 pub fn write_models(dir: &Path, spec: &GenSpec) -> Result<()> {
-    let io = |p: &Path, e| Error::Io {
-        path: p.display().to_string(),
-        source: e,
-    };
-    std::fs::create_dir_all(dir).map_err(|e| io(dir, e))?;
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let write = |name: &str, bytes: Vec<u8>| {
         let p = dir.join(name);
-        std::fs::write(&p, bytes).map_err(|e| io(&p, e))
+        std::fs::write(&p, bytes).map_err(|e| Error::io(&p, e))
     };
     write("simp.onnx", simp_model(spec))?;
     let mut decoders = BTreeMap::new();

@@ -50,10 +50,7 @@ struct Table {
 impl Table {
     fn read(path: &Path) -> Result<Table> {
         let shown = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| Error::Io {
-            path: shown.clone(),
-            source: e,
-        })?;
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
         let mut lines = text.lines().filter(|l| !l.trim().is_empty());
         let header = lines
             .next()
@@ -314,15 +311,9 @@ pub fn convert(prefix: &Path, out: &Path) -> Result<Vec<PathBuf>> {
         .file_name()
         .map(|s| s.to_string_lossy().into_owned())
         .unwrap_or_else(|| "highd".into());
-    std::fs::create_dir_all(out).map_err(|e| Error::Io {
-        path: out.display().to_string(),
-        source: e,
-    })?;
+    std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
     let write = |path: PathBuf, text: String| -> Result<PathBuf> {
-        std::fs::write(&path, text).map_err(|e| Error::Io {
-            path: path.display().to_string(),
-            source: e,
-        })?;
+        std::fs::write(&path, text).map_err(|e| Error::io(&path, e))?;
         Ok(path)
     };
     let mut files = Vec::new();

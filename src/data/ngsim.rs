@@ -70,10 +70,7 @@ const USED: [usize; 10] = [0, 1, 4, 5, 8, 9, 10, 11, 12, 13];
 
 /// Reads one NGSIM file (CSV with header, or whitespace TXT) into tracks by vehicle id.
 pub fn read(path: &Path) -> Result<Vec<Track>> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::Io {
-        path: path.display().to_string(),
-        source: e,
-    })?;
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
     parse(&text, &path.display().to_string())
 }
 

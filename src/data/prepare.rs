@@ -83,15 +83,9 @@ pub fn write_npy<T: NpyElem>(path: &Path, shape: &[usize], data: &[T]) -> Result
         v.put(&mut bytes);
     }
     if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir).map_err(|e| Error::Io {
-            path: dir.display().to_string(),
-            source: e,
-        })?;
+        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     }
-    std::fs::write(path, bytes).map_err(|e| Error::Io {
-        path: path.display().to_string(),
-        source: e,
-    })
+    std::fs::write(path, bytes).map_err(|e| Error::io(path, e))
 }
 
 /// Element types `write_npy` knows.
@@ -445,9 +439,6 @@ pub fn prepare(
     };
     let text = serde_json::to_string_pretty(&summary).map_err(|e| Error::Model(e.to_string()))?;
     let p = out.join("summary.json");
-    std::fs::write(&p, text).map_err(|e| Error::Io {
-        path: p.display().to_string(),
-        source: e,
-    })?;
+    std::fs::write(&p, text).map_err(|e| Error::io(&p, e))?;
     Ok(summary)
 }

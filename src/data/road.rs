@@ -9,10 +9,7 @@ use std::path::{Path, PathBuf};
 /// Reads a road file.
 pub fn read(path: &Path) -> Result<Road> {
     let shown = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|e| Error::Io {
-        path: shown.clone(),
-        source: e,
-    })?;
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
     let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| Error::Data {
         path: shown.clone(),
         line: e.line(),

@@ -29,10 +29,7 @@ pub struct Folds {
 impl Folds {
     /// Reads and checks a folds file: at least two non-empty folds, no source twice.
     pub fn read(path: &Path) -> Result<Folds> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::Io {
-            path: path.display().to_string(),
-            source: e,
-        })?;
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
         let bad = |reason: String| Error::Data {
             path: path.display().to_string(),
             line: 0,
