@@ -146,6 +146,9 @@ def apply_params(params):
         ids = {v for v, _, _ in VTYPES}
         attrs = dict(attrs)
         like = attrs.pop("like", None)
+        probability = attrs.pop("probability", None)
+        if vid == "*" and probability is not None:
+            sys.exit('"probability" re-weights one type, not "*"')
         if vid not in ids and vid != "*":
             if like not in ids:
                 sys.exit(f"unknown vehicle type {vid!r} (a new one needs \"like\": one of {sorted(ids)})")
@@ -153,8 +156,9 @@ def apply_params(params):
             VTYPES.append((vid, base[1], dict(base[2])))
         for k, (v, p, a) in enumerate(VTYPES):
             if vid in ("*", v):
-                VTYPES[k] = (v, float(attrs.pop("probability", p)) if vid != "*" else p, a)
-                a.update({n: str(x) for n, x in attrs.items() if n != "probability"})
+                a.update({n: str(x) for n, x in attrs.items()})
+                if probability is not None:
+                    VTYPES[k] = (v, float(probability), a)
     routes = dict((r, (e, d)) for r, e, d in ROUTES)
     for rid, vph in params.get("routes", {}).items():
         if rid not in routes:

@@ -4,9 +4,13 @@ chosen by folds of source files (docs/simp-calibration.md, "Fine-tuning").
     python3 -m scenecast_train.train --data ../data/prepared-real --init-from ../models --simp-only \
         --folds folds/us101.json --hold-out 0 --lr 1e-4 --max-epochs 3 --out /tmp/ft0
 """
+import argparse
 import json
 import os
 import shutil
+import subprocess
+import sys
+import tempfile
 
 import numpy as np
 import onnx
@@ -90,11 +94,6 @@ def merged_ranges(models, ranges):
 
 def main():
     """Fine-tunes once per fold (trained on the others) and pools the held-out SIMP scores."""
-    import argparse
-    import subprocess
-    import sys
-    import tempfile
-
     ap = argparse.ArgumentParser(description="k-fold fine-tuning of SIMP on prepared real data.")
     ap.add_argument("--data", required=True, help="directory written by `scenecast prepare` from real data")
     ap.add_argument("--init-from", required=True, help="model directory to start from (e.g. ../models)")
