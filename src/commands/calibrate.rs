@@ -11,9 +11,8 @@ pub struct Args {
     /// Directory written by `prepare` from real data.
     #[arg(long)]
     pub data: PathBuf,
-    /// Model directory.
-    #[arg(long, env = "SCENECAST_MODELS", default_value = "models")]
-    pub models: PathBuf,
+    #[command(flatten)]
+    pub models: super::ModelsDir,
     /// JSON file of the folds: `{"folds": [[source stem, ...], ...]}`.
     #[arg(long)]
     pub folds: PathBuf,
@@ -34,7 +33,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         write,
         no_linear,
     } = args;
-    let set = ModelSet::load(&models)?;
+    let set = ModelSet::load(&models.dir)?;
     let folds = scenecast::eval::calibrate::Folds::read(&folds)?;
     let run = scenecast::eval::calibrate::calibrate(&data, &set, &folds, !no_linear)?;
     println!("{}", scenecast::eval::calibrate::summary_table(&run));
@@ -43,7 +42,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if write {
         let mut manifest = set.manifest.clone();
         manifest.simp_calibration = Some(run.spec);
-        let path = models.join("manifest.json");
+        let path = models.dir.join("manifest.json");
         std::fs::write(&path, serde_json::to_string_pretty(&manifest)? + "\n")?;
         eprintln!("wrote {}", path.display());
     }

@@ -11,9 +11,8 @@ pub struct Args {
     /// Directory written by `prepare` (its sources are re-read and checked by hash).
     #[arg(long)]
     pub data: PathBuf,
-    /// Model directory.
-    #[arg(long, env = "SCENECAST_MODELS", default_value = "models")]
-    pub models: PathBuf,
+    #[command(flatten)]
+    pub models: super::ModelsDir,
     /// Output directory for report.md, report.json and the SVG figures.
     #[arg(long)]
     pub out: PathBuf,
@@ -51,7 +50,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         title,
     } = args;
     anyhow::ensure!(samples > 0 && k > 0, "--samples and --k must be positive");
-    let set = Arc::new(ModelSet::load(&models)?);
+    let set = Arc::new(ModelSet::load(&models.dir)?);
     let opts = scenecast::eval::EvalOptions {
         split,
         samples,

@@ -13,9 +13,8 @@ use std::sync::Arc;
 pub struct Args {
     /// Request body as for POST /predict.
     pub request: PathBuf,
-    /// Model directory.
-    #[arg(long, env = "SCENECAST_MODELS", default_value = "models")]
-    pub models: PathBuf,
+    #[command(flatten)]
+    pub models: super::ModelsDir,
     /// Sampling worker threads (0 = one per core).
     #[arg(long, default_value_t = 0)]
     pub workers: usize,
@@ -30,7 +29,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     } = args;
     let body = std::fs::read(&request).with_context(|| format!("reading {}", request.display()))?;
     let req = PredictRequest::from_json(&body)?.validate(&RequestLimits::default())?;
-    let set = ModelSet::load(&models)?;
+    let set = ModelSet::load(&models.dir)?;
     let p = Predictor::new(Arc::new(set), scenecast::predictor::worker_count(workers))?;
     let resp = p.predict(&req)?;
     println!("{}", serde_json::to_string(&resp)?);
