@@ -3,7 +3,7 @@
 //! Run with `cargo bench --bench decoder`; uses `models/` (or `SCENECAST_MODELS`).
 
 use scenecast::areas::MotionModel;
-use scenecast::models::ModelSet;
+
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -13,7 +13,7 @@ fn main() {
     let dir = std::env::var("SCENECAST_MODELS")
         .map(PathBuf::from)
         .unwrap_or_else(|_| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models"));
-    let models = ModelSet::load(&dir).expect("models");
+    let models = scenecast::tract::load_models(&dir).expect("models");
     println!(
         "models: {} ({})",
         dir.display(),

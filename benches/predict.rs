@@ -4,7 +4,7 @@
 //! Uses `models/` (or `SCENECAST_MODELS`), with 2 workers unless `SCENECAST_WORKERS` says otherwise.
 
 use scenecast::api::{OutputOptions, PredictRequest, RequestLimits};
-use scenecast::models::ModelSet;
+
 use scenecast::predictor::Predictor;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -44,7 +44,7 @@ fn main() {
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(2);
-    let models = Arc::new(ModelSet::load(&dir).expect("models"));
+    let models = Arc::new(scenecast::tract::load_models(&dir).expect("models"));
     println!(
         "models: {} ({}), workers: {workers}",
         dir.display(),

@@ -1,35 +1,20 @@
 //! scenecast: probabilistic traffic scene prediction (Hu, Zhan, Tomizuka, ITSC 2018) as a service.
 //!
-//! The flow of one request, module by module:
-//! `scene` (validated snapshot) -> `areas` (insertion areas, reference vehicles) ->
-//! `features` (SIMP input, CVAE conditions; shared with dataset preparation) -> `simp` (area
-//! weights and GMMs, via `gmm`, calibrated by `simp_calibration`) -> `sampler` (Algorithm 1 over the `cvae` decoders, with
-//! `kinematics`) -> `api` (response), orchestrated by `predictor` and served by `server`.
-//! `out_of_distribution` flags inputs outside the training data. `models` loads the manifest
-//! and a model directory; SIMP and the decoders run on the `net` trait, which `tract_net`
-//! implements for ONNX files (and tests with plain functions); `modelgen` writes untrained
-//! models of the right shapes for tests.
+//! This crate is the binary (`serve` and one file per offline subcommand in `commands/`) and a
+//! facade over the workspace's layers, so that tests, benchmarks and users name one crate:
+//! the core's modules at the top (`scenecast::scene`, `scenecast::predictor`, ...), the other
+//! crates under their layer's name. docs/design.md has the crate map.
+//!
+//! | crate | owns |
+//! |---|---|
+//! | `scenecast-core` | scene, areas, features, SIMP, CVAE decoders, sampler, predictor, API types, errors, the `Net` trait |
+//! | `scenecast-tract` ([`tract`]) | ONNX `Net` with tract, model loading, untrained models (`modelgen`) |
+//! | `scenecast-data` ([`data`]) | NGSIM/highD readers, forward filter and smoother, events, `prepare`, `stats` |
+//! | `scenecast-eval` ([`eval`]) | evaluation protocol, scores, SIMP calibration fit, reports, plots |
+//! | `scenecast-server` ([`server`]) | HTTP configuration, admission, routes, error responses, metrics |
 
-pub mod api;
-pub mod areas;
-pub mod cancel;
-pub mod cvae;
-pub mod data;
-pub mod error;
-pub mod eval;
-pub mod features;
-pub mod gmm;
-pub mod kinematics;
-pub mod modelgen;
-pub mod models;
-pub mod net;
-pub mod out_of_distribution;
-pub mod predictor;
-pub mod sampler;
-pub mod scene;
-pub mod server;
-pub mod simp;
-pub mod simp_calibration;
-pub mod tract_net;
-
-pub use error::{Error, Result};
+pub use scenecast_core::*;
+pub use scenecast_data as data;
+pub use scenecast_eval as eval;
+pub use scenecast_server as server;
+pub use scenecast_tract as tract;

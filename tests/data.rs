@@ -4,9 +4,9 @@
 mod common;
 
 use common::{fixture_track as vehicle, write_fixture};
-use scenecast::data::events::Inputs;
+use scenecast::data::events::{EventKind, Inputs};
 use scenecast::data::ngsim::Track;
-use scenecast::data::prepare::{PrepareOptions, prepare};
+use scenecast::data::prepare::{PrepareOptions, Split, prepare};
 use std::path::Path;
 
 fn read_npy_shape(path: &Path) -> Vec<usize> {
@@ -49,7 +49,7 @@ fn read_i64(path: &Path) -> Vec<i64> {
 fn lc_end_plus_margin(s: &scenecast::data::prepare::Summary) -> i64 {
     s.events
         .iter()
-        .find(|e| e.kind != "keep")
+        .find(|e| e.kind != EventKind::Keep)
         .map(|e| e.end + 10)
         .unwrap()
 }
@@ -78,7 +78,7 @@ fn lane_change_is_found_labelled_and_written() {
     let lc: Vec<_> = s
         .events
         .iter()
-        .filter(|e| e.kind == "lane_change_left")
+        .filter(|e| e.kind == EventKind::LaneChangeLeft)
         .collect();
     assert_eq!(lc.len(), 1);
     assert_eq!(lc[0].vehicle, 1);
@@ -96,7 +96,7 @@ fn lane_change_is_found_labelled_and_written() {
     let p_keep = s
         .events
         .iter()
-        .find(|e| e.kind == "keep" && e.vehicle == 1)
+        .find(|e| e.kind == EventKind::Keep && e.vehicle == 1)
         .unwrap();
     assert!(p_keep.start > lc_end_plus_margin(&s));
 
@@ -203,7 +203,7 @@ fn split_keeps_every_vehicle_on_one_side() {
             e.source
         );
     }
-    let test = side.values().filter(|&&s| s == "test").count();
+    let test = side.values().filter(|&&s| s == Split::Test).count();
     assert!(
         test > 20 && test < 100,
         "test vehicles {test} of {}",
@@ -214,13 +214,13 @@ fn split_keeps_every_vehicle_on_one_side() {
     assert!(
         ev_test
             .iter()
-            .all(|&i| s.events[i as usize].split == "test")
+            .all(|&i| s.events[i as usize].split == Split::Test)
     );
     let ev_train = read_i64(&out.join("simp/train/event.npy"));
     assert!(
         ev_train
             .iter()
-            .all(|&i| s.events[i as usize].split == "train")
+            .all(|&i| s.events[i as usize].split == Split::Train)
     );
     // With global ids the same vehicle id lands on one side in every file.
     let g = prepare(

@@ -3,7 +3,7 @@
 
 use scenecast::areas::MotionModel;
 use scenecast::features::StateLayout;
-use scenecast::models::ModelSet;
+
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 
@@ -23,7 +23,7 @@ fn rows(v: &Value) -> Vec<Vec<f32>> {
 
 /// Checks every golden pair listed in the manifest of `dir`; returns how many models were checked.
 pub fn check_golden(dir: &Path) -> usize {
-    let set = ModelSet::load(dir).unwrap();
+    let set = scenecast::tract::load_models(dir).unwrap();
     let Some(golden) = set.manifest.extra.get("golden").and_then(|g| g.as_object()) else {
         assert!(
             !set.manifest.trained,
@@ -75,7 +75,7 @@ pub fn check_golden(dir: &Path) -> usize {
 #[test]
 fn bundled_models_load_and_match_their_golden_pairs() {
     let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models");
-    let set = ModelSet::load(&dir).unwrap();
+    let set = scenecast::tract::load_models(&dir).unwrap();
     let n = check_golden(&dir);
     if set.manifest.trained {
         assert_eq!(n, 8, "SIMP, four decoders and three on the paper's state");
@@ -87,7 +87,7 @@ fn no_input_is_normalised_by_a_spread_the_training_data_lacks() {
     // A feature constant in the simulation (one lane width) once became a 40-sigma input on real
     // roads; the trainer floors every standard deviation and records it, for every network.
     let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models");
-    let set = ModelSet::load(&dir).unwrap();
+    let set = scenecast::tract::load_models(&dir).unwrap();
     if !set.manifest.trained {
         return;
     }
@@ -125,7 +125,7 @@ fn bundled_calibration_is_held_out_by_disjoint_folds() {
     // to its own windows only; the folds are the committed folds file, so no window group is
     // split and every real window is evaluated held out.
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
-    let set = ModelSet::load(&root.join("models")).unwrap();
+    let set = scenecast::tract::load_models(&root.join("models")).unwrap();
     let Some(c) = &set.manifest.simp_calibration else {
         assert!(
             !set.manifest.trained,
@@ -195,7 +195,7 @@ fn weights_and_ttlc_move_smoothly_over_lane_widths_and_speeds() {
     // 3.66 m lanes and speeds to 22 m/s. No single input may throw SIMP to 0 or 1 (the lane
     // width once did), nor make its answer jump between neighbouring inputs.
     let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models");
-    let set = std::sync::Arc::new(ModelSet::load(&dir).unwrap());
+    let set = std::sync::Arc::new(scenecast::tract::load_models(&dir).unwrap());
     if !set.manifest.trained {
         return;
     }

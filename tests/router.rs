@@ -7,7 +7,7 @@ mod common;
 use axum::body::Body;
 use axum::http::{Request, StatusCode, header};
 use http_body_util::BodyExt;
-use scenecast::models::ModelSet;
+
 use scenecast::predictor::Predictor;
 use scenecast::server::{ServeArgs, app};
 use serde_json::{Value, json};
@@ -17,7 +17,7 @@ use tower::ServiceExt;
 fn predictor() -> Arc<Predictor> {
     static P: OnceLock<Arc<Predictor>> = OnceLock::new();
     P.get_or_init(|| {
-        let models = Arc::new(ModelSet::load(&common::models_dir()).unwrap());
+        let models = Arc::new(scenecast::tract::load_models(&common::models_dir()).unwrap());
         Arc::new(Predictor::new(models, 2).unwrap())
     })
     .clone()

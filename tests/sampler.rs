@@ -76,7 +76,7 @@ fn check_only(epsilon: f64) -> SamplerOptions {
 
 #[test]
 fn every_sample_covers_the_horizon_and_inserts_after_t_past_the_mark() {
-    let models = ModelSet::load(&common::models_dir()).unwrap();
+    let models = scenecast::tract::load_models(&common::models_dir()).unwrap();
     // P (lane 2, x = 5.4) moves left at 1.2 m/s: the mark at 3.6 is 1.5 s away; T ~ 0.95 s.
     let mut scene = common::scene();
     scene["vehicles"][0]["lateral_velocity"] = json!(-1.2);
@@ -103,7 +103,7 @@ fn every_sample_covers_the_horizon_and_inserts_after_t_past_the_mark() {
 
 #[test]
 fn the_final_state_check_applies_at_t_and_only_within_the_horizon() {
-    let models = ModelSet::load(&common::models_dir()).unwrap();
+    let models = scenecast::tract::load_models(&common::models_dir()).unwrap();
     // An epsilon no density reaches refuses every sample at step T: 5 redraws each.
     let out = run(
         &models,
@@ -147,7 +147,7 @@ fn the_final_state_check_applies_at_t_and_only_within_the_horizon() {
 #[test]
 fn trained_models_carry_an_inserted_vehicle_on_in_its_target_lane() {
     let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models");
-    let models = ModelSet::load(&dir).unwrap();
+    let models = scenecast::tract::load_models(&dir).unwrap();
     assert!(models.manifest.trained, "the bundled models are trained");
     // P 0.6 m right of the mark into lane 1, moving left at 1 m/s, passing car 2 (30 m
     // behind); T ~ 0.6 s. Lane 1 is [0, 3.6].

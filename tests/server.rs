@@ -597,7 +597,7 @@ async fn redraws_are_bounded_and_counted() {
 }
 
 /// A copy of the test models whose manifest `edit` changed.
-fn models_with(edit: impl FnOnce(&mut scenecast::models::Manifest)) -> tempfile::TempDir {
+fn models_with(edit: impl FnOnce(&mut scenecast::manifest::Manifest)) -> tempfile::TempDir {
     let dir = tempfile::tempdir().unwrap();
     for e in std::fs::read_dir(common::models_dir()).unwrap() {
         let e = e.unwrap();
@@ -606,7 +606,7 @@ fn models_with(edit: impl FnOnce(&mut scenecast::models::Manifest)) -> tempfile:
         }
     }
     let path = dir.path().join("manifest.json");
-    let mut m: scenecast::models::Manifest =
+    let mut m: scenecast::manifest::Manifest =
         serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
     edit(&mut m);
     std::fs::write(&path, serde_json::to_string(&m).unwrap()).unwrap();

@@ -29,7 +29,7 @@ fn prepare_train_export_and_serve() {
         out.as_os_str(),
     ]);
     assert_eq!(models_check::check_golden(&out), 8);
-    let set = std::sync::Arc::new(scenecast::models::ModelSet::load(&out).unwrap());
+    let set = std::sync::Arc::new(scenecast::tract::load_models(&out).unwrap());
     assert!(set.manifest.trained);
     let p = scenecast::predictor::Predictor::new(set, 2).unwrap();
     let req = scenecast::api::PredictRequest::from_json(
@@ -105,7 +105,7 @@ fn fine_tuning_starts_from_the_bundled_simp_and_keeps_its_decoders() {
     let tuned = dir.path().join("lr1e-2");
     run("0", &frozen);
     run("1e-2", &tuned);
-    let start = scenecast::models::ModelSet::load(&bundled).unwrap();
+    let start = scenecast::tract::load_models(&bundled).unwrap();
     // What each new SIMP answers on its golden inputs, against what the bundled SIMP answers.
     let drift = |out: &std::path::Path| {
         assert_eq!(models_check::check_golden(out), 8);

@@ -3,7 +3,7 @@
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use scenecast::api::{PredictRequest, RequestLimits};
+use scenecast_core::api::{PredictRequest, RequestLimits};
 
 fuzz_target!(|data: &[u8]| {
     let limits = RequestLimits::default();

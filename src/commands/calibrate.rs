@@ -2,7 +2,6 @@
 //! disjoint window groups; prints the held-out scores and, with --write, stores the fit in the
 //! models' manifest.
 
-use scenecast::models::ModelSet;
 use std::path::PathBuf;
 
 /// Arguments of `scenecast calibrate`.
@@ -33,7 +32,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         write,
         no_linear,
     } = args;
-    let set = ModelSet::load(&models.dir)?;
+    let set = scenecast::tract::load_models(&models.dir)?;
     let folds = scenecast::eval::calibrate::Folds::read(&folds)?;
     let run = scenecast::eval::calibrate::calibrate(&data, &set, &folds, !no_linear)?;
     println!("{}", scenecast::eval::calibrate::summary_table(&run));

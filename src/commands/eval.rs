@@ -1,7 +1,6 @@
 //! `scenecast eval`: held-out events -> the paper's Table I, baselines, probabilistic metrics and
 //! figures (see `eval`).
 
-use scenecast::models::ModelSet;
 use std::path::PathBuf;
 use std::sync::Arc;
 
@@ -50,7 +49,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         title,
     } = args;
     anyhow::ensure!(samples > 0 && k > 0, "--samples and --k must be positive");
-    let set = Arc::new(ModelSet::load(&models.dir)?);
+    let set = Arc::new(scenecast::tract::load_models(&models.dir)?);
     let opts = scenecast::eval::EvalOptions {
         split,
         samples,

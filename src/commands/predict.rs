@@ -3,7 +3,7 @@
 
 use anyhow::Context;
 use scenecast::api::{PredictRequest, RequestLimits};
-use scenecast::models::ModelSet;
+
 use scenecast::predictor::Predictor;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -29,7 +29,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     } = args;
     let body = std::fs::read(&request).with_context(|| format!("reading {}", request.display()))?;
     let req = PredictRequest::from_json(&body)?.validate(&RequestLimits::default())?;
-    let set = ModelSet::load(&models.dir)?;
+    let set = scenecast::tract::load_models(&models.dir)?;
     let p = Predictor::new(Arc::new(set), scenecast::predictor::worker_count(workers))?;
     let resp = p.predict(&req)?;
     println!("{}", serde_json::to_string(&resp)?);

@@ -16,9 +16,9 @@ pub struct Args {
 /// Runs the command.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let Args { out, seed } = args;
-    scenecast::modelgen::write_models(
+    scenecast::tract::modelgen::write_models(
         &out,
-        &scenecast::modelgen::GenSpec {
+        &scenecast::tract::modelgen::GenSpec {
             seed,
             ..Default::default()
         },

@@ -2,8 +2,8 @@
 //! real server on a loopback port, and scenes.
 #![allow(dead_code)]
 
-use scenecast::modelgen::{GenSpec, write_models};
 use scenecast::server::{ServeArgs, run};
+use scenecast::tract::modelgen::{GenSpec, write_models};
 use serde_json::{Value, json};
 use std::path::PathBuf;
 use std::sync::OnceLock;

@@ -1,4 +1,4 @@
-"""Loading what `scenecast prepare` wrote (see src/data/prepare.rs for the layout)."""
+"""Loading what `scenecast prepare` wrote (see crates/data/src/prepare.rs for the layout)."""
 import json
 import os
 

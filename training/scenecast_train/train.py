@@ -20,7 +20,7 @@ from .ranges import feature_ranges
 from .models import N_AREAS, RAW, Cvae, DecoderExport, Simp, SimpExport, cvae_loss, simp_loss
 
 LATENT = 3
-# What the four action columns are in each state layout (src/features.rs, docs/motion-models.md):
+# What the four action columns are in each state layout (crates/core/src/features.rs, docs/motion-models.md):
 # the lateral layout mirrors lateral quantities into the direction of the move.
 ACTION_COLUMNS = {
     "lateral": ["dvx_pred (mirrored)", "dv_pred", "dvx_ref (mirrored)", "dv_ref"],

@@ -1,0 +1,32 @@
+//! scenecast-core: probabilistic traffic scene prediction (Hu, Zhan, Tomizuka, ITSC 2018)
+//! without a runtime. It knows no ONNX engine, async runtime, HTTP stack or plotting library;
+//! SIMP and the decoders run on the [`net::Net`] trait.
+//!
+//! The flow of one request, module by module:
+//! `scene` (validated snapshot) -> `areas` (insertion areas, reference vehicles) ->
+//! `features` (SIMP input, CVAE conditions; shared with dataset preparation) -> `simp` (area
+//! weights and GMMs, via `gmm`, calibrated by `simp_calibration`) -> `sampler` (Algorithm 1
+//! over the `cvae` decoders, with `kinematics`) -> `api` (response), orchestrated by
+//! `predictor`. `out_of_distribution` flags inputs outside the training data, `cancel` stops
+//! work whose client is gone, `models` reads the manifest and loads a model directory through
+//! a [`net::NetLoader`]. Every failure is an [`Error`].
+
+pub mod api;
+pub mod areas;
+pub mod cancel;
+pub mod cvae;
+pub mod error;
+pub mod features;
+pub mod gmm;
+pub mod kinematics;
+pub mod manifest;
+pub mod models;
+pub mod net;
+pub mod out_of_distribution;
+pub mod predictor;
+pub mod sampler;
+pub mod scene;
+pub mod simp;
+pub mod simp_calibration;
+
+pub use error::{Error, Result};

@@ -1,0 +1,359 @@
+//! Reader of highD recordings (`XX_tracks.csv`, `XX_tracksMeta.csv`, `XX_recordingMeta.csv`)
+//! into NGSIM-format tracks in this project's frame, one set per driving direction, so that
+//! `prepare` and `stats` read them like any NGSIM file (`scenecast highd`).
+//!
+//! highD (drone recordings of German motorways, 25 Hz) gives each vehicle's bounding box in image
+//! axes: `x` along the road, `y` across it growing downwards, (x, y) the box's upper-left corner,
+//! `width` its extent along x (the vehicle's length) and `height` across (its width). Direction 1
+//! drives towards -x on the upper carriageway, direction 2 towards +x on the lower one. Our frame
+//! is the driver's: longitudinal position of the front growing in the direction of travel,
+//! lateral position of the centre from the carriageway's left edge (the median side) growing to
+//! the right, lanes from 1 at the left. Rows are resampled to 10 Hz by linear interpolation.
+//!
+//! highD is licensed for non-commercial use: never commit it, or anything made from it.
+
+use crate::ngsim::{Record, Track};
+use scenecast_core::error::{Error, Result};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+// The NGSIM frame step is the models' step.
+use scenecast_core::sampler::DT;
+
+/// One driving direction of a recording, in our frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Carriageway {
+    /// highD's `drivingDirection` (1: towards -x, upper lanes; 2: towards +x, lower lanes).
+    pub direction: u8,
+    /// Lane markings from the left edge to the right edge (m), the left edge at 0.
+    pub markings_m: Vec<f64>,
+    /// The tracks, 10 Hz, frame 0 at the recording's start.
+    pub tracks: Vec<Track>,
+}
+
+/// The three files of recording `prefix` (e.g. `data/highD/01` for `01_tracks.csv` ...).
+fn file(prefix: &Path, suffix: &str) -> PathBuf {
+    let name = prefix
+        .file_name()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    prefix.with_file_name(format!("{name}_{suffix}.csv"))
+}
+
+/// A CSV with a header, as rows of (column name -> field).
+struct Table {
+    path: String,
+    header: Vec<String>,
+    rows: Vec<Vec<String>>,
+}
+
+impl Table {
+    fn read(path: &Path) -> Result<Table> {
+        let shown = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let mut lines = text.lines().filter(|l| !l.trim().is_empty());
+        let header = lines
+            .next()
+            .ok_or_else(|| bad(&shown, 1, "-", "empty file".into()))?
+            .split(',')
+            .map(|s| s.trim().trim_start_matches('\u{feff}').to_string())
+            .collect();
+        let rows = lines
+            .map(|l| l.split(',').map(|s| s.trim().to_string()).collect())
+            .collect();
+        Ok(Table {
+            path: shown,
+            header,
+            rows,
+        })
+    }
+
+    fn col(&self, name: &str) -> Result<usize> {
+        self.header
+            .iter()
+            .position(|h| h == name)
+            .ok_or_else(|| bad(&self.path, 1, name, "missing column".into()))
+    }
+
+    fn num(&self, row: usize, col: usize) -> Result<f64> {
+        let v = self.rows[row].get(col).map(String::as_str).unwrap_or("");
+        v.parse::<f64>()
+            .ok()
+            .filter(|x| x.is_finite())
+            .ok_or_else(|| {
+                bad(
+                    &self.path,
+                    row + 2,
+                    &self.header[col],
+                    format!("`{v}` is not a finite number"),
+                )
+            })
+    }
+}
+
+fn bad(path: &str, line: usize, column: &str, reason: String) -> Error {
+    Error::Data {
+        path: path.into(),
+        line,
+        column: column.into(),
+        reason,
+    }
+}
+
+/// One highD row, kept for interpolation: (time s, front position along travel m, centre
+/// lateral position m, speed m/s, acceleration m/s^2).
+type Sample = (f64, f64, f64, f64, f64);
+
+/// Reads recording `prefix` into its carriageways (only those with vehicles).
+pub fn read(prefix: &Path) -> Result<Vec<Carriageway>> {
+    let rec = Table::read(&file(prefix, "recordingMeta"))?;
+    if rec.rows.is_empty() {
+        return Err(bad(&rec.path, 2, "-", "no recording row".into()));
+    }
+    let frame_rate = rec.num(0, rec.col("frameRate")?)?;
+    if frame_rate <= 0.0 {
+        return Err(bad(&rec.path, 2, "frameRate", "must be positive".into()));
+    }
+    let markings = |name: &str| -> Result<Vec<f64>> {
+        let c = rec.col(name)?;
+        let m: Vec<f64> = rec.rows[0][c]
+            .split(';')
+            .map(|s| s.trim().parse::<f64>())
+            .collect::<std::result::Result<_, _>>()
+            .map_err(|e| bad(&rec.path, 2, name, e.to_string()))?;
+        if m.len() < 2 || m.windows(2).any(|w| w[1] <= w[0]) {
+            return Err(bad(
+                &rec.path,
+                2,
+                name,
+                "needs at least two increasing marking positions".into(),
+            ));
+        }
+        Ok(m)
+    };
+    let (upper, lower) = (
+        markings("upperLaneMarkings")?,
+        markings("lowerLaneMarkings")?,
+    );
+
+    let meta = Table::read(&file(prefix, "tracksMeta"))?;
+    let (mid, mdir, mclass) = (
+        meta.col("id")?,
+        meta.col("drivingDirection")?,
+        meta.col("class")?,
+    );
+    let mut vehicles: BTreeMap<u64, (u8, u8)> = BTreeMap::new();
+    for r in 0..meta.rows.len() {
+        let id = meta.num(r, mid)? as u64;
+        let dir = meta.num(r, mdir)? as u8;
+        if dir != 1 && dir != 2 {
+            return Err(bad(
+                &meta.path,
+                r + 2,
+                "drivingDirection",
+                "must be 1 or 2".into(),
+            ));
+        }
+        let class = match meta.rows[r][mclass].to_ascii_lowercase().as_str() {
+            "truck" | "bus" => 3,
+            "motorcycle" => 1,
+            _ => 2,
+        };
+        vehicles.insert(id, (dir, class));
+    }
+
+    let tr = Table::read(&file(prefix, "tracks"))?;
+    let c = |n: &str| tr.col(n);
+    let (cf, cid, cx, cy, cw, ch, cvx, cax) = (
+        c("frame")?,
+        c("id")?,
+        c("x")?,
+        c("y")?,
+        c("width")?,
+        c("height")?,
+        c("xVelocity")?,
+        c("xAcceleration")?,
+    );
+    // Each row once: (id, direction, t, x, y, width, height, xVelocity, xAcceleration).
+    let mut parsed = Vec::with_capacity(tr.rows.len());
+    for r in 0..tr.rows.len() {
+        let id = tr.num(r, cid)? as u64;
+        let (dir, _) = *vehicles.get(&id).ok_or_else(|| {
+            bad(
+                &tr.path,
+                r + 2,
+                "id",
+                format!("vehicle {id} not in tracksMeta"),
+            )
+        })?;
+        let t = (tr.num(r, cf)? - 1.0) / frame_rate;
+        let (x, y, w, h) = (
+            tr.num(r, cx)?,
+            tr.num(r, cy)?,
+            tr.num(r, cw)?,
+            tr.num(r, ch)?,
+        );
+        parsed.push((id, dir, t, x, y, w, h, tr.num(r, cvx)?, tr.num(r, cax)?));
+    }
+    // Direction 1 runs towards -x: its longitudinal position is measured back from the largest
+    // x of the recording, so that it grows along the travel.
+    let x_end = parsed
+        .iter()
+        .map(|p| p.3 + p.5)
+        .fold(f64::NEG_INFINITY, f64::max);
+    let mut samples: BTreeMap<u64, (Vec<Sample>, f64, f64)> = BTreeMap::new();
+    for (id, dir, t, x, y, w, h, vx, ax) in parsed {
+        let centre = y + h / 2.0;
+        let s = match dir {
+            2 => (t, x + w, centre - lower[0], vx, ax),
+            _ => (t, x_end - x, upper[upper.len() - 1] - centre, -vx, -ax),
+        };
+        samples.entry(id).or_insert((Vec::new(), w, h)).0.push(s);
+    }
+    for (rows, _, _) in samples.values_mut() {
+        rows.sort_by(|a, b| a.0.total_cmp(&b.0));
+    }
+
+    let mut out = Vec::new();
+    for dir in [1u8, 2] {
+        let markings_m: Vec<f64> = match dir {
+            2 => lower.iter().map(|m| m - lower[0]).collect(),
+            _ => upper
+                .iter()
+                .rev()
+                .map(|m| upper[upper.len() - 1] - m)
+                .collect(),
+        };
+        let lane_of = |lat: f64| -> i64 {
+            let inner = &markings_m[1..markings_m.len() - 1];
+            1 + inner.iter().filter(|&&m| lat > m).count() as i64
+        };
+        let mut tracks = Vec::new();
+        for (&id, (rows, length, width)) in &samples {
+            let (d, class) = vehicles[&id];
+            if d != dir {
+                continue;
+            }
+            let resampled: Vec<Record> = resample(rows)
+                .into_iter()
+                .map(|(frame, s)| Record {
+                    vehicle: id,
+                    frame,
+                    x: s.2,
+                    y: s.1,
+                    length: *length,
+                    width: *width,
+                    class,
+                    speed: s.3,
+                    acceleration: s.4,
+                    lane: lane_of(s.2),
+                })
+                .collect();
+            if !resampled.is_empty() {
+                tracks.push(Track {
+                    vehicle: id,
+                    rows: resampled,
+                });
+            }
+        }
+        if !tracks.is_empty() {
+            out.push(Carriageway {
+                direction: dir,
+                markings_m,
+                tracks,
+            });
+        }
+    }
+    Ok(out)
+}
+
+/// Linear interpolation of a sorted track at every 0.1 s step inside its time span: (NGSIM
+/// frame, sample).
+fn resample(rows: &[Sample]) -> Vec<(i64, Sample)> {
+    let (Some(first), Some(last)) = (rows.first(), rows.last()) else {
+        return vec![];
+    };
+    let k0 = (first.0 / DT - 1e-9).ceil() as i64;
+    let k1 = (last.0 / DT + 1e-9).floor() as i64;
+    let mut out = Vec::new();
+    let mut j = 0;
+    for k in k0..=k1 {
+        let t = k as f64 * DT;
+        while j + 1 < rows.len() && rows[j + 1].0 < t - 1e-9 {
+            j += 1;
+        }
+        let a = rows[j];
+        let b = rows[(j + 1).min(rows.len() - 1)];
+        let u = if b.0 > a.0 {
+            ((t - a.0) / (b.0 - a.0)).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        let lerp = |p: f64, q: f64| p + (q - p) * u;
+        out.push((
+            k,
+            (
+                t,
+                lerp(a.1, b.1),
+                lerp(a.2, b.2),
+                lerp(a.3, b.3),
+                lerp(a.4, b.4),
+            ),
+        ));
+    }
+    out
+}
+
+/// Writes each carriageway of recording `prefix` as `<out>/<name>_dir<d>.csv` (NGSIM CSV) with
+/// its `.road.json`; returns the trajectory files written.
+pub fn convert(prefix: &Path, out: &Path) -> Result<Vec<PathBuf>> {
+    let name = prefix
+        .file_name()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "highd".into());
+    std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
+    let write = |path: PathBuf, text: String| -> Result<PathBuf> {
+        std::fs::write(&path, text).map_err(|e| Error::io(&path, e))?;
+        Ok(path)
+    };
+    let mut files = Vec::new();
+    for cw in read(prefix)? {
+        let stem = format!("{name}_dir{}", cw.direction);
+        let csv = write(
+            out.join(format!("{stem}.csv")),
+            crate::ngsim::write_csv(&cw.tracks),
+        )?;
+        let road = serde_json::json!({
+            "lane_markings_m": cw.markings_m,
+            "source": format!(
+                "highD recording {name}, driving direction {} (non-commercial licence: do not commit)",
+                cw.direction
+            ),
+        });
+        write(out.join(format!("{stem}.road.json")), road.to_string())?;
+        files.push(csv);
+    }
+    Ok(files)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn resampling_by_hand() {
+        // 25 Hz rows of a vehicle moving at 10 m/s from 0.04 s: the 10 Hz steps inside are
+        // 0.1 .. 0.3 s, at 1, 2, 3 m.
+        let rows: Vec<Sample> = (1..=8)
+            .map(|f| {
+                let t = f as f64 * 0.04;
+                (t, 10.0 * t, 1.0, 10.0, 0.0)
+            })
+            .collect();
+        let r = resample(&rows);
+        assert_eq!(r.iter().map(|x| x.0).collect::<Vec<_>>(), vec![1, 2, 3]);
+        for (k, s) in &r {
+            assert!((s.1 - *k as f64).abs() < 1e-9, "{k}: {}", s.1);
+        }
+    }
+}

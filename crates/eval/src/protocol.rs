@@ -1,0 +1,403 @@
+//! The evaluation protocol: which cases the held-out events make and what every predictor is
+//! given. Prepared data is read and checked against its summary, every frame labelled with the
+//! same `areas` and `features` code the server runs (causal inputs, smoothed truths), SIMP run
+//! over the frames under the calibration that did not see their fold, and the predictors
+//! (ours, with per-fold calibrations) set up for the cases.
+
+use crate::{HORIZONS, Row, SplitFilter};
+use rayon::prelude::*;
+use scenecast_core::areas::{Agent, MotionModel, N_AREAS};
+use scenecast_core::error::{Error, Result};
+use scenecast_core::features::{self, N_SIMP_FEATURES};
+use scenecast_core::models::ModelSet;
+use scenecast_core::out_of_distribution::TrainingRanges;
+use scenecast_core::predictor::Predictor;
+use scenecast_core::sampler::DT;
+use scenecast_core::simp_calibration::{RawSimp, SimpCalibration};
+use scenecast_data::ekf::Estimators;
+use scenecast_data::events::{self, Event, EventKind, Inputs, Labelled, Traffic};
+use scenecast_data::prepare::{EventInfo, Split, Summary};
+use scenecast_data::{ngsim, road};
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::sync::Arc;
+
+/// One prediction start.
+pub(crate) struct Case {
+    pub(crate) row: Row,
+    pub(crate) horizon: usize,
+    pub(crate) steps: usize,
+    pub(crate) lab: Labelled,
+    /// P's (x, y, speed) at steps 1..=steps.
+    pub(crate) truth_pred: Vec<[f64; 3]>,
+    /// The reference's, when it is a real vehicle seen at every step.
+    pub(crate) truth_ref: Option<Vec<[f64; 3]>>,
+}
+
+/// An event's SIMP rows, and its cases with the index of their row.
+pub(crate) type EventLabels = (Vec<SimpRow>, Vec<(usize, Case)>);
+
+/// A SIMP row for the upper-module metrics.
+pub(crate) struct SimpRow {
+    /// Stem of the row's source file.
+    pub(crate) source: String,
+    pub(crate) features: [f32; N_SIMP_FEATURES],
+    pub(crate) mask: [bool; N_AREAS],
+    pub(crate) area: usize,
+    pub(crate) y_s: f64,
+    pub(crate) y_t: f64,
+    pub(crate) lane_change: bool,
+}
+
+pub(crate) fn bad_data(path: &str, reason: String) -> Error {
+    Error::Data {
+        path: path.into(),
+        line: 0,
+        column: "-".into(),
+        reason,
+    }
+}
+
+/// Future states of a track at frames f+1..=f+n, or `None` if any is missing.
+pub(crate) fn future(traffic: &Traffic, a: &Agent, f: i64, n: usize) -> Option<Vec<[f64; 3]>> {
+    (1..=n as i64)
+        .map(|k| events::agent_at(traffic, a, f, f + k).map(|s| [s.x, s.y, s.v]))
+        .collect()
+}
+
+/// The prepared data, labelled: one SIMP row per frame of every selected event, and the
+/// prediction cases (shared by the evaluation and the calibration fit).
+pub(crate) struct LabelledData {
+    pub(crate) summary: Summary,
+    pub(crate) event_counts: BTreeMap<String, u64>,
+    pub(crate) simp_rows: Vec<SimpRow>,
+    pub(crate) cases: Vec<Case>,
+    /// Per case: the index of its frame's SIMP row, and of its event.
+    pub(crate) case_row: Vec<usize>,
+    pub(crate) case_event: Vec<usize>,
+}
+
+/// The stem of a source path (`dir/USA_US101-3_1_T-1.csv` -> `USA_US101-3_1_T-1`), which names
+/// a window in a calibration's folds.
+pub(crate) fn source_stem(path: &str) -> String {
+    Path::new(path)
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| path.to_string())
+}
+
+/// Reads `prepared` (re-reading and checking its sources), labels every frame of the events
+/// in `split` and finds the prediction cases.
+pub(crate) fn label_prepared(prepared: &Path, split: SplitFilter) -> Result<LabelledData> {
+    let summary_path = prepared.join("summary.json");
+    let summary = Summary::read(&summary_path)?;
+    if summary.schema_version != features::SCHEMA_VERSION {
+        return Err(bad_data(
+            &summary_path.display().to_string(),
+            format!(
+                "prepared with feature schema {}, this build uses {}",
+                summary.schema_version,
+                features::SCHEMA_VERSION
+            ),
+        ));
+    }
+    // Every source, re-read and smoothed as `prepare` did, checked against its hash.
+    let mut traffics: BTreeMap<String, Traffic> = BTreeMap::new();
+    for s in &summary.sources {
+        let path = Path::new(&s.path);
+        let road_path = road::beside(path);
+        if scenecast_data::prepare::sha256_file(path)? != s.sha256
+            || scenecast_data::prepare::sha256_file(&road_path)? != s.road_sha256
+        {
+            return Err(bad_data(
+                &s.path,
+                "file differs from the one `prepare` read (SHA-256 mismatch)".into(),
+            ));
+        }
+        let tracks = ngsim::read(path)?;
+        let traffic = Traffic::new(road::read(&road_path)?, &tracks, &Estimators::default());
+        traffics.insert(s.path.clone(), traffic);
+    }
+
+    let selected: Vec<(&EventInfo, Event)> = summary
+        .events
+        .iter()
+        .filter(|e| match split {
+            SplitFilter::Test => e.split == Split::Test,
+            SplitFilter::Train => e.split == Split::Train,
+            SplitFilter::All => true,
+        })
+        .map(|e| {
+            (
+                e,
+                Event {
+                    kind: e.kind,
+                    vehicle: e.vehicle,
+                    start: e.start,
+                    end: e.end,
+                },
+            )
+        })
+        .collect();
+    let mut event_counts: BTreeMap<String, u64> = BTreeMap::new();
+    for (e, _) in &selected {
+        *event_counts.entry(e.kind.name().to_string()).or_default() += 1;
+    }
+
+    // Label every frame (SIMP rows) and every horizon start (cases), in parallel over events.
+    // Label every frame once: each is a SIMP row, and the frames h before the event end are
+    // also the cases (which keep the index of their row, for SIMP's output).
+    let labelled: Vec<EventLabels> = selected
+        .par_iter()
+        .map(|(e, ev)| {
+            let traffic = &traffics[&e.source];
+            let lane_change = ev.kind != EventKind::Keep;
+            let horizons: &[f64] = if lane_change {
+                &HORIZONS
+            } else {
+                &HORIZONS[..1]
+            };
+            let mut rows = Vec::new();
+            let mut cases = Vec::new();
+            for f in ev.start..ev.end {
+                let Some(lab) = events::label(traffic, ev, f, Inputs::Causal) else {
+                    continue;
+                };
+                rows.push(SimpRow {
+                    source: source_stem(&e.source),
+                    features: features::simp_features(&lab.scene.road, &lab.pred, &lab.neighbours),
+                    mask: std::array::from_fn(|a| lab.areas[a].exists),
+                    area: lab.area.index(),
+                    y_s: lab.y_s,
+                    y_t: lab.y_t,
+                    lane_change,
+                });
+                let steps = (ev.end - f) as usize;
+                let Some(hi) = horizons
+                    .iter()
+                    .position(|h| (h / DT).round() as usize == steps)
+                else {
+                    continue;
+                };
+                let Some(truth_pred) = future(traffic, &Agent::of(&lab.pred), f, steps) else {
+                    continue;
+                };
+                let truth_ref = if lab.reference.is_virtual() {
+                    None
+                } else {
+                    future(traffic, &lab.reference, f, steps)
+                };
+                let row = match lab.area.model() {
+                    MotionModel::Yield => Row::Yield,
+                    MotionModel::Pass | MotionModel::PassNoTime => Row::Pass,
+                    MotionModel::Keep => Row::Keep,
+                };
+                cases.push((
+                    rows.len() - 1,
+                    Case {
+                        row,
+                        horizon: hi,
+                        steps,
+                        lab,
+                        truth_pred,
+                        truth_ref,
+                    },
+                ));
+            }
+            // Longest horizon first, as the table reads.
+            cases.sort_by_key(|c| c.1.horizon);
+            (rows, cases)
+        })
+        .collect();
+    let mut simp_rows = Vec::new();
+    let mut cases = Vec::new();
+    let mut case_row = Vec::new();
+    let mut case_event = Vec::new();
+    for (ei, (r, c)) in labelled.into_iter().enumerate() {
+        let base = simp_rows.len();
+        simp_rows.extend(r);
+        case_event.extend(std::iter::repeat_n(ei, c.len()));
+        for (ri, case) in c {
+            case_row.push(base + ri);
+            cases.push(case);
+        }
+    }
+    tracing::info!(
+        events = selected.len(),
+        simp_rows = simp_rows.len(),
+        cases = cases.len(),
+        "labelled"
+    );
+    Ok(LabelledData {
+        summary,
+        event_counts,
+        simp_rows,
+        cases,
+        case_row,
+        case_event,
+    })
+}
+
+/// Whether the models were trained on the train split of this data's sources, so that its test
+/// split is held out; and whether on other sources as well. The split hashes each source's file
+/// name with the vehicle id, so data whose every source (same file, same road, same split rule)
+/// was among the models' training sources has its test split held out even if the models saw
+/// other sources too.
+pub(crate) fn trained_on(models: &ModelSet, summary: &Summary) -> (bool, bool) {
+    let training = models.manifest.extra.get("training");
+    let exactly = training
+        .and_then(|t| t.pointer("/data/sha256"))
+        .and_then(|v| v.as_str())
+        == Some(summary.data_sha256.as_str());
+    let trained_sources: Vec<(&str, &str)> = training
+        .and_then(|t| t.pointer("/data/sources"))
+        .and_then(|v| v.as_array())
+        .map(|a| {
+            a.iter()
+                .filter_map(|s| Some((s.get("sha256")?.as_str()?, s.get("road_sha256")?.as_str()?)))
+                .collect()
+        })
+        .unwrap_or_default();
+    let same_split = training.and_then(|t| t.pointer("/data/split")) == Some(&summary.split);
+    let these_sources = same_split
+        && summary
+            .sources
+            .iter()
+            .all(|s| trained_sources.contains(&(s.sha256.as_str(), s.road_sha256.as_str())));
+    let on_this = exactly || these_sources;
+    (on_this, on_this && !exactly)
+}
+
+/// Frames the service would flag out of distribution, and how often each feature was.
+pub(crate) fn count_out_of_distribution(
+    ranges: &TrainingRanges,
+    rows: &[SimpRow],
+) -> (u64, BTreeMap<String, u64>) {
+    let mut per: BTreeMap<String, u64> = BTreeMap::new();
+    let mut flagged = 0;
+    for row in rows {
+        let f = ranges.flag(&row.features);
+        flagged += !f.is_empty() as u64;
+        for x in f {
+            *per.entry(x.feature).or_default() += 1;
+        }
+    }
+    (flagged, per)
+}
+
+/// SIMP's raw output over many rows, in batches.
+pub(crate) fn predict_raw_chunked(
+    models: &ModelSet,
+    feats: &[[f32; N_SIMP_FEATURES]],
+) -> Result<Vec<RawSimp>> {
+    let chunks: Vec<Result<Vec<RawSimp>>> = feats
+        .par_chunks(2048)
+        .map(|f| models.simp.predict_raw(f))
+        .collect();
+    let mut out = Vec::with_capacity(feats.len());
+    for c in chunks {
+        out.extend(c?);
+    }
+    Ok(out)
+}
+
+/// Which SIMP calibration each frame is evaluated with. On the data a calibration was fitted
+/// on, each frame gets the calibration fitted without its fold (held out); on any other data,
+/// the served calibration, as a user would get it.
+pub(crate) struct CalibrationUse {
+    pub(crate) served: SimpCalibration,
+    pub(crate) folds: Vec<SimpCalibration>,
+    /// Per SIMP row: its fold, or `None` for the served calibration.
+    pub(crate) row_fold: Vec<Option<usize>>,
+    /// For the report.
+    pub(crate) description: String,
+}
+
+impl CalibrationUse {
+    pub(crate) fn new(models: &ModelSet, summary: &Summary, rows: &[SimpRow]) -> Result<Self> {
+        let served = models.simp.calibration().clone();
+        let Some(spec) = &models.manifest.simp_calibration else {
+            return Ok(CalibrationUse {
+                served,
+                folds: vec![],
+                row_fold: vec![None; rows.len()],
+                description: "none (the models carry no SIMP calibration)".into(),
+            });
+        };
+        if spec.data_sha256 != summary.data_sha256 {
+            return Ok(CalibrationUse {
+                served,
+                folds: vec![],
+                row_fold: vec![None; rows.len()],
+                description: format!(
+                    "the served one, fitted on other data ({}); none of it was fitted here",
+                    spec.fitted_on
+                ),
+            });
+        }
+        let mut row_fold = Vec::with_capacity(rows.len());
+        for r in rows {
+            let k = spec.fold_of(&r.source).ok_or_else(|| {
+                bad_data(
+                    &r.source,
+                    "the SIMP calibration was fitted on this data, but this source is in none of \
+                     its folds: it cannot be evaluated held out"
+                        .into(),
+                )
+            })?;
+            row_fold.push(Some(k));
+        }
+        Ok(CalibrationUse {
+            served,
+            folds: spec.folds.iter().map(|f| f.calibration.clone()).collect(),
+            row_fold,
+            description: format!(
+                "held out: each window with the calibration fitted on the other {} folds ({})",
+                spec.folds.len().saturating_sub(1),
+                spec.fitted_on
+            ),
+        })
+    }
+
+    pub(crate) fn of(&self, fold: Option<usize>) -> &SimpCalibration {
+        fold.map(|k| &self.folds[k]).unwrap_or(&self.served)
+    }
+}
+
+/// The whole service under each calibration the evaluation applies.
+pub(crate) struct Predictors {
+    pub(crate) served: Predictor,
+    pub(crate) folds: Vec<Predictor>,
+}
+
+impl Predictors {
+    pub(crate) fn new(models: &Arc<ModelSet>, calibration: &CalibrationUse) -> Result<Self> {
+        Ok(Predictors {
+            served: Predictor::new(models.clone(), 2)?,
+            folds: calibration
+                .folds
+                .iter()
+                .map(|c| Predictor::new(Arc::new(models.with_simp_calibration(c.clone())), 2))
+                .collect::<Result<_>>()?,
+        })
+    }
+
+    pub(crate) fn of(&self, fold: Option<usize>) -> &Predictor {
+        fold.map(|k| &self.folds[k]).unwrap_or(&self.served)
+    }
+}
+
+/// Area frequencies of the training split the models were trained on, from their manifest.
+pub(crate) fn training_prior(models: &ModelSet) -> Option<[f64; N_AREAS]> {
+    let rows = models
+        .manifest
+        .extra
+        .get("training")?
+        .pointer("/data/simp_rows/train")?;
+    let counts: [f64; N_AREAS] = std::array::from_fn(|a| {
+        rows.get((a + 1).to_string())
+            .and_then(|v| v.as_f64())
+            .unwrap_or(0.0)
+    });
+    (counts.iter().sum::<f64>() > 0.0).then_some(counts)
+}
