@@ -1,8 +1,10 @@
-//! The service as a planner sees it: a real server on a loopback port, real scenes posted.
+//! The service as a planner sees it: real scenes posted to the router (in process, without a
+//! socket) and, for readiness, overload, the deadline and shutdown, to a real server on a
+//! loopback port.
 
 mod common;
 
-use common::{TestServer, big_scene, scene, strip_timing};
+use common::{InProcess, TestServer, big_scene, scene, strip_timing};
 use serde_json::{Value, json};
 
 fn request(targets: Value, samples: usize, seed: u64) -> Value {
@@ -11,7 +13,7 @@ fn request(targets: Value, samples: usize, seed: u64) -> Value {
 
 #[tokio::test]
 async fn predict_returns_every_area_with_consistent_samples() {
-    let s = TestServer::start().await;
+    let s = InProcess::start();
     let (status, r) = s.post(&request(json!([1]), 128, 7)).await;
     assert_eq!(status, 200, "{r}");
     assert_eq!(r["seed"], 7);
@@ -68,8 +70,8 @@ async fn predict_returns_every_area_with_consistent_samples() {
 
 #[tokio::test]
 async fn same_seed_same_answer_whatever_the_worker_count() {
-    let one = TestServer::start_with(|a| a.workers = 1, true).await;
-    let four = TestServer::start_with(|a| a.workers = 4, true).await;
+    let one = InProcess::start_with(|a| a.workers = 1);
+    let four = InProcess::start_with(|a| a.workers = 4);
     let body = json!({"scene": scene(), "samples": 64, "seed": 1234});
     let (s1, r1) = one.post(&body).await;
     let (s2, r2) = four.post(&body).await;
@@ -94,7 +96,7 @@ async fn same_seed_same_answer_whatever_the_worker_count() {
 
 #[tokio::test]
 async fn output_options_shape_the_response() {
-    let s = TestServer::start().await;
+    let s = InProcess::start();
     let body = json!({"scene": scene(), "targets": [1], "samples": 32, "seed": 3,
         "output": {"samples_per_area": 2, "fields": ["x"], "include_reference": false, "summaries": false}});
     let (status, r) = s.post(&body).await;
@@ -164,7 +166,7 @@ async fn output_options_shape_the_response() {
 
 #[tokio::test]
 async fn masked_areas_and_virtual_references() {
-    let s = TestServer::start().await;
+    let s = InProcess::start();
     // One vehicle alone on the left lane of a two-lane road.
     let body = json!({"scene": {"road": {"lane_markings": [0.0, 3.5, 7.0]},
         "vehicles": [{"id": 9, "x": 1.7, "y": 50.0, "speed": 25.0}]}, "samples": 50, "seed": 1});
@@ -186,13 +188,22 @@ async fn masked_areas_and_virtual_references() {
 }
 
 async fn expect_error(
-    s: &TestServer,
-    body: impl Into<reqwest::Body>,
+    s: &InProcess,
+    body: impl Into<axum::body::Body>,
     status: u16,
     kind: &str,
     field: Option<&str>,
 ) {
-    let (got, headers, v) = s.post_raw(body).await;
+    check_error(s.post_raw(body).await, status, kind, field);
+}
+
+/// An error response: its status, kind, message and field, and Retry-After on a 503.
+fn check_error(
+    (got, headers, v): (u16, axum::http::HeaderMap, Value),
+    status: u16,
+    kind: &str,
+    field: Option<&str>,
+) {
     assert_eq!(got, status, "{v}");
     assert_eq!(v["error"]["kind"], kind, "{v}");
     assert!(
@@ -217,18 +228,23 @@ fn with(mutate: impl FnOnce(&mut Value)) -> Vec<u8> {
 
 #[tokio::test]
 async fn bad_input_gets_a_4xx_naming_the_field() {
-    let s = TestServer::start_with(|a| a.max_body_bytes = 64 * 1024, true).await;
+    let s = InProcess::start_with(|a| a.max_body_bytes = 64 * 1024);
     // (body, status, error kind, field named)
-    let mut cases: Vec<(reqwest::Body, u16, &str, Option<&str>)> = Vec::new();
+    let mut cases: Vec<(axum::body::Body, u16, &str, Option<&str>)> = Vec::new();
     cases.push((
-        reqwest::Body::from("{\"scene\": "),
+        axum::body::Body::from("{\"scene\": "),
         400,
         "malformed_json",
         None,
     ));
-    cases.push((reqwest::Body::from("not json"), 400, "malformed_json", None));
     cases.push((
-        reqwest::Body::from(
+        axum::body::Body::from("not json"),
+        400,
+        "malformed_json",
+        None,
+    ));
+    cases.push((
+        axum::body::Body::from(
             "{\"scene\": {\"road\": {\"lane_markings\": [0, NaN]}, \"vehicles\": []}}",
         ),
         400,
@@ -236,7 +252,7 @@ async fn bad_input_gets_a_4xx_naming_the_field() {
         None,
     ));
     cases.push((
-        reqwest::Body::from(
+        axum::body::Body::from(
             "{\"scene\": {\"road\": {\"lane_markings\": [0, 1e999]}, \"vehicles\": []}}",
         ),
         400,
@@ -244,25 +260,25 @@ async fn bad_input_gets_a_4xx_naming_the_field() {
         None,
     ));
     cases.push((
-        reqwest::Body::from(with(|b| b["scene"]["vehicles"][0]["speed"] = json!("fast"))),
+        axum::body::Body::from(with(|b| b["scene"]["vehicles"][0]["speed"] = json!("fast"))),
         422,
         "invalid_field",
         Some("scene.vehicles[0].speed"),
     ));
     cases.push((
-        reqwest::Body::from(with(|b| b["samples"] = json!(-3))),
+        axum::body::Body::from(with(|b| b["samples"] = json!(-3))),
         422,
         "invalid_field",
         Some("samples"),
     ));
     cases.push((
-        reqwest::Body::from(with(|b| b["colour"] = json!("red"))),
+        axum::body::Body::from(with(|b| b["colour"] = json!("red"))),
         422,
         "invalid_field",
         Some("colour"),
     ));
     cases.push((
-        reqwest::Body::from(with(|b| {
+        axum::body::Body::from(with(|b| {
             b.as_object_mut()
                 .unwrap()
                 .remove("scene")
@@ -274,55 +290,55 @@ async fn bad_input_gets_a_4xx_naming_the_field() {
         Some("body"),
     ));
     cases.push((
-        reqwest::Body::from(with(|b| b["targets"] = json!([42]))),
+        axum::body::Body::from(with(|b| b["targets"] = json!([42]))),
         422,
         "invalid_field",
         Some("targets[0]"),
     ));
     cases.push((
-        reqwest::Body::from(with(|b| b["targets"] = json!([1, 1]))),
+        axum::body::Body::from(with(|b| b["targets"] = json!([1, 1]))),
         422,
         "invalid_field",
         Some("targets[1]"),
     ));
     cases.push((
-        reqwest::Body::from(with(|b| b["targets"] = json!([]))),
+        axum::body::Body::from(with(|b| b["targets"] = json!([]))),
         422,
         "invalid_field",
         Some("targets"),
     ));
     cases.push((
-        reqwest::Body::from(with(|b| b["scene"]["vehicles"][3]["id"] = json!(2))),
+        axum::body::Body::from(with(|b| b["scene"]["vehicles"][3]["id"] = json!(2))),
         422,
         "invalid_field",
         Some("scene.vehicles[3].id"),
     ));
     cases.push((
-        reqwest::Body::from(with(|b| b["scene"]["vehicles"][2]["x"] = json!(30.0))),
+        axum::body::Body::from(with(|b| b["scene"]["vehicles"][2]["x"] = json!(30.0))),
         422,
         "invalid_field",
         Some("scene.vehicles[2].x"),
     ));
     cases.push((
-        reqwest::Body::from(with(|b| b["scene"]["vehicles"][2]["speed"] = json!(-1.0))),
+        axum::body::Body::from(with(|b| b["scene"]["vehicles"][2]["speed"] = json!(-1.0))),
         422,
         "invalid_field",
         Some("scene.vehicles[2].speed"),
     ));
     cases.push((
-        reqwest::Body::from(with(|b| b["scene"]["vehicles"][2]["lane"] = json!(9))),
+        axum::body::Body::from(with(|b| b["scene"]["vehicles"][2]["lane"] = json!(9))),
         422,
         "invalid_field",
         Some("scene.vehicles[2].lane"),
     ));
     cases.push((
-        reqwest::Body::from(with(|b| b["scene"]["vehicles"] = json!([]))),
+        axum::body::Body::from(with(|b| b["scene"]["vehicles"] = json!([]))),
         422,
         "invalid_field",
         Some("scene.vehicles"),
     ));
     cases.push((
-        reqwest::Body::from(with(|b| {
+        axum::body::Body::from(with(|b| {
             b["scene"]["road"]["lane_markings"] = json!([0.0, 3.6, 3.0])
         })),
         422,
@@ -330,43 +346,43 @@ async fn bad_input_gets_a_4xx_naming_the_field() {
         Some("scene.road.lane_markings[2]"),
     ));
     cases.push((
-        reqwest::Body::from(with(|b| b["output"] = json!({"decimals": 7}))),
+        axum::body::Body::from(with(|b| b["output"] = json!({"decimals": 7}))),
         422,
         "invalid_field",
         Some("output.decimals"),
     ));
     cases.push((
-        reqwest::Body::from(with(|b| b["samples"] = json!(5000))),
+        axum::body::Body::from(with(|b| b["samples"] = json!(5000))),
         422,
         "limit_exceeded",
         Some("samples"),
     ));
     cases.push((
-        reqwest::Body::from(with(|b| b["samples"] = json!(0))),
+        axum::body::Body::from(with(|b| b["samples"] = json!(0))),
         422,
         "limit_exceeded",
         Some("samples"),
     ));
     cases.push((
-        reqwest::Body::from(with(|b| b["horizon"] = json!(60.0))),
+        axum::body::Body::from(with(|b| b["horizon"] = json!(60.0))),
         422,
         "limit_exceeded",
         Some("horizon"),
     ));
     cases.push((
-        reqwest::Body::from(with(|b| b["horizon"] = json!(0.0))),
+        axum::body::Body::from(with(|b| b["horizon"] = json!(0.0))),
         422,
         "limit_exceeded",
         Some("horizon"),
     ));
     cases.push((
-        reqwest::Body::from(with(|b| b["sampler"] = json!({"min_weight": 2.0}))),
+        axum::body::Body::from(with(|b| b["sampler"] = json!({"min_weight": 2.0}))),
         422,
         "invalid_field",
         Some("sampler.min_weight"),
     ));
     cases.push((
-        reqwest::Body::from(with(|b| {
+        axum::body::Body::from(with(|b| {
             b["sampler"] = json!({"limits": {"max_decel": -1.0}})
         })),
         422,
@@ -374,14 +390,14 @@ async fn bad_input_gets_a_4xx_naming_the_field() {
         Some("sampler.limits.max_decel"),
     ));
     cases.push((
-        reqwest::Body::from(with(|b| b["output"] = json!({"fields": ["colour"]}))),
+        axum::body::Body::from(with(|b| b["output"] = json!({"fields": ["colour"]}))),
         422,
         "invalid_field",
         Some("output.fields[0]"),
     ));
     let many = serde_json::to_vec(&json!({"scene": big_scene(300), "samples": 1})).unwrap();
     cases.push((
-        reqwest::Body::from(many),
+        axum::body::Body::from(many),
         422,
         "limit_exceeded",
         Some("scene.vehicles"),
@@ -391,7 +407,7 @@ async fn bad_input_gets_a_4xx_naming_the_field() {
         serde_json::to_vec(&json!({"scene": big_scene(40), "targets": targets, "samples": 1}))
             .unwrap();
     cases.push((
-        reqwest::Body::from(too_many_targets),
+        axum::body::Body::from(too_many_targets),
         422,
         "limit_exceeded",
         Some("targets"),
@@ -400,7 +416,7 @@ async fn bad_input_gets_a_4xx_naming_the_field() {
         "{{\"scene\": {{\"road\": {{\"lane_markings\": [{}]}}}}}}",
         vec!["0.0"; 40_000].join(",")
     );
-    cases.push((reqwest::Body::from(huge), 413, "payload_too_large", None));
+    cases.push((axum::body::Body::from(huge), 413, "payload_too_large", None));
     for (body, status, kind, field) in cases {
         expect_error(&s, body, status, kind, field).await;
     }
@@ -428,14 +444,13 @@ async fn not_ready_until_models_load_and_failed_load_is_reported() {
         "{last}"
     );
     assert_eq!(s.get("/healthz").await.0, 200);
-    expect_error(
-        &s,
-        serde_json::to_vec(&request(json!([1]), 8, 1)).unwrap(),
+    check_error(
+        s.post_raw(serde_json::to_vec(&request(json!([1]), 8, 1)).unwrap())
+            .await,
         503,
         "not_ready",
         None,
-    )
-    .await;
+    );
     assert_eq!(s.get("/model").await.0, 503);
     s.stop().await.unwrap();
 }
@@ -456,14 +471,13 @@ async fn overload_gets_a_fast_503_and_deadline_is_enforced() {
     let first = s.post_in_background(slow.clone());
     tokio::time::sleep(std::time::Duration::from_millis(300)).await;
     let t0 = std::time::Instant::now();
-    expect_error(
-        &s,
-        serde_json::to_vec(&request(json!([1]), 8, 1)).unwrap(),
+    check_error(
+        s.post_raw(serde_json::to_vec(&request(json!([1]), 8, 1)).unwrap())
+            .await,
         503,
         "overloaded",
         None,
-    )
-    .await;
+    );
     assert!(
         t0.elapsed() < std::time::Duration::from_secs(2),
         "refusal was not fast"
@@ -479,7 +493,7 @@ async fn overload_gets_a_fast_503_and_deadline_is_enforced() {
         true,
     )
     .await;
-    expect_error(&d, slow, 503, "deadline_exceeded", None).await;
+    check_error(d.post_raw(slow).await, 503, "deadline_exceeded", None);
     d.stop().await.unwrap();
 }
 
@@ -510,7 +524,7 @@ async fn graceful_shutdown_finishes_in_flight_requests() {
 
 #[tokio::test]
 async fn metrics_and_model_metadata() {
-    let s = TestServer::start().await;
+    let s = InProcess::start();
     let (status, _) = s.post(&request(json!([1]), 32, 1)).await;
     assert_eq!(status, 200);
     let (_, _, _) = s.post_raw("garbage").await;
@@ -547,7 +561,7 @@ fn keep_area(r: &Value) -> &Value {
 
 #[tokio::test]
 async fn redraws_are_bounded_and_counted() {
-    let s = TestServer::start().await;
+    let s = InProcess::start();
     // Every action infeasible (lateral speed limit ~0): each active row is redrawn exactly
     // max_step_redraws times per step, then clamped; nothing loops.
     let body = json!({"scene": scene(), "targets": [1], "samples": 40, "seed": 11, "horizon": 4.0,
@@ -654,7 +668,7 @@ async fn the_manifest_calibration_is_applied_to_every_answer() {
         area_bias: [-30.0, -30.0, -30.0, -30.0, 0.0],
         ..Default::default()
     });
-    let s = TestServer::start_with(|a| a.models = keep_only.path().to_path_buf(), true).await;
+    let s = InProcess::start_with(|a| a.models = keep_only.path().to_path_buf());
     let (status, r) = s.post(&request(json!([1]), 64, 3)).await;
     assert_eq!(status, 200, "{r}");
     let w = weights(&r);
@@ -671,8 +685,8 @@ async fn the_manifest_calibration_is_applied_to_every_answer() {
         feature_std: vec![1.0; N_SIMP_FEATURES],
         ..Default::default()
     });
-    let s = TestServer::start_with(|a| a.models = linear.path().to_path_buf(), true).await;
-    let plain = TestServer::start().await;
+    let s = InProcess::start_with(|a| a.models = linear.path().to_path_buf());
+    let plain = InProcess::start();
     let odds = |w: &[f64]| w[0] / w[4];
     for v in [1.0, 2.5] {
         let (_, cal) = s.post(&at_speed(v)).await;
@@ -702,7 +716,7 @@ async fn inputs_outside_the_training_ranges_are_flagged_and_counted() {
         (r.min[speed], r.max[speed]) = (5.0, 25.0);
         m.training_ranges = Some(r);
     });
-    let s = TestServer::start_with(|a| a.models = dir.path().to_path_buf(), true).await;
+    let s = InProcess::start_with(|a| a.models = dir.path().to_path_buf());
     let (status, inside) = s.post(&at_speed(20.0)).await;
     assert_eq!(status, 200, "{inside}");
     assert_eq!(inside["predictions"][0]["out_of_distribution"], json!([]));
@@ -714,15 +728,7 @@ async fn inputs_outside_the_training_ranges_are_flagged_and_counted() {
         fast["predictions"][0]["out_of_distribution"],
         json!([{"feature": "ego_speed", "value": 35.0, "training_range": [5.0, 25.0]}])
     );
-    let text = s
-        .client
-        .get(format!("{}/metrics", s.base))
-        .send()
-        .await
-        .unwrap()
-        .text()
-        .await
-        .unwrap();
+    let (_, text) = s.get("/metrics").await;
     let value = |name: &str| -> f64 {
         text.lines()
             .find(|l| l.starts_with(name))

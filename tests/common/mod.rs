@@ -151,6 +151,87 @@ impl TestServer {
     }
 }
 
+/// The service without a socket: `server::app` on models loaded from `ServeArgs::models`,
+/// each request sent with `tower::ServiceExt::oneshot`. Same calls as [`TestServer`] for the
+/// tests that are about requests and responses rather than connections or the lifecycle.
+pub struct InProcess {
+    app: axum::Router,
+}
+
+impl InProcess {
+    /// The router with the test models and `tweak` applied to the default arguments (models
+    /// loaded before it answers, so it is ready at once).
+    pub fn start_with(tweak: impl FnOnce(&mut ServeArgs)) -> InProcess {
+        let mut args = ServeArgs::defaults();
+        args.models = models_dir();
+        args.workers = 2;
+        args.deadline_ms = 30_000;
+        tweak(&mut args);
+        let models = scenecast::tract::load_models(&args.models).expect("models load");
+        let predictor =
+            scenecast::predictor::Predictor::new(std::sync::Arc::new(models), args.worker_count())
+                .expect("predictor");
+        InProcess {
+            app: scenecast::server::app(&args, std::sync::Arc::new(predictor)),
+        }
+    }
+
+    /// The router with the default arguments.
+    pub fn start() -> InProcess {
+        Self::start_with(|_| {})
+    }
+
+    async fn send(&self, req: axum::http::Request<axum::body::Body>) -> axum::response::Response {
+        use tower::ServiceExt;
+        self.app.clone().oneshot(req).await.expect("infallible")
+    }
+
+    /// Posts raw bytes to /predict; returns status, headers and parsed JSON body.
+    pub async fn post_raw(
+        &self,
+        body: impl Into<axum::body::Body>,
+    ) -> (u16, axum::http::HeaderMap, Value) {
+        use http_body_util::BodyExt;
+        let req = axum::http::Request::post("/predict")
+            .header("content-type", "application/json")
+            .body(body.into())
+            .expect("request");
+        let r = self.send(req).await;
+        let status = r.status().as_u16();
+        let headers = r.headers().clone();
+        let bytes = r.into_body().collect().await.expect("body").to_bytes();
+        let v = serde_json::from_slice(&bytes).unwrap_or_else(|e| {
+            panic!("non-JSON body ({e}): {:?}", String::from_utf8_lossy(&bytes))
+        });
+        (status, headers, v)
+    }
+
+    /// Posts a JSON value to /predict.
+    pub async fn post(&self, body: &Value) -> (u16, Value) {
+        let (s, _, v) = self
+            .post_raw(serde_json::to_vec(body).expect("encode"))
+            .await;
+        (s, v)
+    }
+
+    /// GET a path; returns status and body text.
+    pub async fn get(&self, path: &str) -> (u16, String) {
+        use http_body_util::BodyExt;
+        let req = axum::http::Request::get(path)
+            .body(axum::body::Body::empty())
+            .expect("request");
+        let r = self.send(req).await;
+        let status = r.status().as_u16();
+        let bytes = r.into_body().collect().await.expect("body").to_bytes();
+        (status, String::from_utf8_lossy(&bytes).into_owned())
+    }
+
+    /// Nothing to stop (the same call as [`TestServer::stop`]).
+    pub async fn stop(self) -> anyhow::Result<()> {
+        Ok(())
+    }
+}
+
 /// Reads what the server sends on a raw connection until it closes it or `within` passes;
 /// returns the text and whether the server closed.
 pub async fn read_until_close(c: &mut tokio::net::TcpStream, within: Duration) -> (String, bool) {
