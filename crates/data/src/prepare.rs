@@ -18,7 +18,7 @@
 //! left out of the key, for data sets whose windows share vehicle ids (the real US-101 windows).
 
 use crate::ekf::Estimators;
-use crate::events::{self, EventKind, EventRows, Inputs, Traffic};
+use crate::events::{self, Event, EventKind, EventRows, Inputs, Traffic};
 use crate::{ngsim, road};
 use scenecast_core::areas::{MotionModel, N_AREAS};
 use scenecast_core::error::{Error, Result};
@@ -320,11 +320,44 @@ pub fn prepare(
             reason: "no input files".into(),
         });
     }
-    let mut splits: BTreeMap<Split, SplitArrays> = BTreeMap::new();
-    let mut sources = Vec::new();
-    let mut infos = Vec::new();
-    let mut vehicles: BTreeMap<Split, BTreeSet<(String, u64)>> = BTreeMap::new();
+    let mut g = Gathered::default();
     for input in inputs {
+        g.add_source(input, road_override, opts)?;
+    }
+    let mut hasher = Sha256::new();
+    let mut simp_rows = BTreeMap::new();
+    let mut cvae_rows = BTreeMap::new();
+    for split in Split::ALL {
+        let sp = g.splits.remove(&split).unwrap_or_default();
+        let (per_area, per_model) = write_split(out, split, &sp, &mut hasher)?;
+        simp_rows.insert(split.name().to_string(), per_area);
+        cvae_rows.insert(split.name().to_string(), per_model);
+    }
+    let summary = summarise(g, opts, simp_rows, cvae_rows, hex(&hasher.finalize()));
+    let text = serde_json::to_string_pretty(&summary).map_err(|e| Error::Model(e.to_string()))?;
+    let p = out.join("summary.json");
+    std::fs::write(&p, text).map_err(|e| Error::io(&p, e))?;
+    Ok(summary)
+}
+
+/// What the sources gave, before anything is written.
+#[derive(Default)]
+struct Gathered {
+    splits: BTreeMap<Split, SplitArrays>,
+    sources: Vec<SourceInfo>,
+    events: Vec<EventInfo>,
+    /// Per split, the vehicles (source key, id) it holds.
+    vehicles: BTreeMap<Split, BTreeSet<(String, u64)>>,
+}
+
+impl Gathered {
+    /// Reads, filters and labels one source; every event's rows go to its vehicle's split.
+    fn add_source(
+        &mut self,
+        input: &Path,
+        road_override: Option<&Path>,
+        opts: &PrepareOptions,
+    ) -> Result<()> {
         let road_path = road_override
             .map(Path::to_path_buf)
             .unwrap_or_else(|| road::beside(input));
@@ -333,131 +366,154 @@ pub fn prepare(
         let traffic = Traffic::new(road, &tracks, &opts.ekf);
         let src = input.display().to_string();
         let evs = events::events(&traffic);
-        let mut lc = 0;
         for ev in &evs {
-            if ev.kind != EventKind::Keep {
-                lc += 1;
-            }
             let split = if is_test(input, ev.vehicle, opts) {
                 Split::Test
             } else {
                 Split::Train
             };
-            let EventRows { simp, cvae } = events::event_rows(&traffic, ev, opts.inputs);
             let key = if opts.ids_global {
                 String::new()
             } else {
                 src.clone()
             };
-            vehicles.entry(split).or_default().insert((key, ev.vehicle));
-            let sp = splits.entry(split).or_default();
-            let id = infos.len() as i64;
-            for r in &simp {
-                sp.features.extend_from_slice(&r.features);
-                sp.mask.extend(r.mask.iter().map(|&m| m as u8 as f32));
-                sp.area.push(r.area as i64);
-                sp.y.extend_from_slice(&[r.y_s, r.y_t]);
-                sp.event.push(id);
-            }
-            for c in &cvae {
-                let e = sp.cvae.entry((c.layout, c.model)).or_default();
-                e.cond.extend_from_slice(&c.cond);
-                e.action.extend_from_slice(&c.action);
-                e.event.push(id);
-            }
-            infos.push(EventInfo {
-                source: src.clone(),
-                kind: ev.kind,
-                vehicle: ev.vehicle,
-                start: ev.start,
-                end: ev.end,
-                split,
-                rows: simp.len(),
-            });
+            self.vehicles
+                .entry(split)
+                .or_default()
+                .insert((key, ev.vehicle));
+            self.add_event(&traffic, &src, ev, split, opts);
         }
-        sources.push(SourceInfo {
+        self.sources.push(SourceInfo {
             path: src,
             sha256: sha256_file(input)?,
             road_sha256: sha256_file(&road_path)?,
             vehicles: tracks.len(),
-            lane_changes: lc,
+            lane_changes: evs.iter().filter(|e| e.kind != EventKind::Keep).count(),
             lane_changes_by_lane_id: lane_changes_by_lane_id(&tracks),
         });
+        Ok(())
     }
-    let mut hasher = Sha256::new();
-    let mut simp_rows = BTreeMap::new();
-    let mut cvae_rows = BTreeMap::new();
-    for split in Split::ALL {
-        let name = split.name();
-        let sp = splits.remove(&split).unwrap_or_default();
-        let n = sp.area.len();
-        let dir = out.join("simp").join(name);
-        write_npy(
-            &dir.join("features.npy"),
-            &[n, N_SIMP_FEATURES],
-            &sp.features,
-        )?;
-        write_npy(&dir.join("mask.npy"), &[n, N_AREAS], &sp.mask)?;
-        write_npy(&dir.join("area.npy"), &[n], &sp.area)?;
-        write_npy(&dir.join("y.npy"), &[n, 2], &sp.y)?;
-        write_npy(&dir.join("event.npy"), &[n], &sp.event)?;
-        for v in &sp.features {
+
+    /// One event's SIMP and CVAE rows, appended to its split's arrays.
+    fn add_event(
+        &mut self,
+        traffic: &Traffic,
+        src: &str,
+        ev: &Event,
+        split: Split,
+        opts: &PrepareOptions,
+    ) {
+        let EventRows { simp, cvae } = events::event_rows(traffic, ev, opts.inputs);
+        let sp = self.splits.entry(split).or_default();
+        let id = self.events.len() as i64;
+        for r in &simp {
+            sp.features.extend_from_slice(&r.features);
+            sp.mask.extend(r.mask.iter().map(|&m| m as u8 as f32));
+            sp.area.push(r.area as i64);
+            sp.y.extend_from_slice(&[r.y_s, r.y_t]);
+            sp.event.push(id);
+        }
+        for c in &cvae {
+            let e = sp.cvae.entry((c.layout, c.model)).or_default();
+            e.cond.extend_from_slice(&c.cond);
+            e.action.extend_from_slice(&c.action);
+            e.event.push(id);
+        }
+        self.events.push(EventInfo {
+            source: src.to_string(),
+            kind: ev.kind,
+            vehicle: ev.vehicle,
+            start: ev.start,
+            end: ev.end,
+            split,
+            rows: simp.len(),
+        });
+    }
+}
+
+/// SIMP rows per area and CVAE rows per motion model of one split.
+type RowCounts = (BTreeMap<String, usize>, BTreeMap<String, usize>);
+
+/// Writes one split's arrays (feeding what the data hash covers to `hasher`) and counts them.
+fn write_split(
+    out: &Path,
+    split: Split,
+    sp: &SplitArrays,
+    hasher: &mut Sha256,
+) -> Result<RowCounts> {
+    let name = split.name();
+    let n = sp.area.len();
+    let dir = out.join("simp").join(name);
+    write_npy(
+        &dir.join("features.npy"),
+        &[n, N_SIMP_FEATURES],
+        &sp.features,
+    )?;
+    write_npy(&dir.join("mask.npy"), &[n, N_AREAS], &sp.mask)?;
+    write_npy(&dir.join("area.npy"), &[n], &sp.area)?;
+    write_npy(&dir.join("y.npy"), &[n, 2], &sp.y)?;
+    write_npy(&dir.join("event.npy"), &[n], &sp.event)?;
+    for v in &sp.features {
+        hasher.update(v.to_le_bytes());
+    }
+    for v in &sp.y {
+        hasher.update(v.to_le_bytes());
+    }
+    let per_area = (0..N_AREAS)
+        .map(|a| {
+            let rows = sp.area.iter().filter(|&&x| x == a as i64).count();
+            ((a + 1).to_string(), rows)
+        })
+        .collect();
+    let mut per_model = BTreeMap::new();
+    for (layout, m) in cvae_sets() {
+        let empty = CvaeArrays::default();
+        let arrays = sp.cvae.get(&(layout, m)).unwrap_or(&empty);
+        let c = features::condition_len(m, layout);
+        let rows = arrays.action.len() / 4;
+        let d = out.join(cvae_dir(layout)).join(m.name()).join(name);
+        write_npy(&d.join("cond.npy"), &[rows, c], &arrays.cond)?;
+        write_npy(&d.join("action.npy"), &[rows, 4], &arrays.action)?;
+        write_npy(&d.join("event.npy"), &[rows], &arrays.event)?;
+        for v in arrays.cond.iter().chain(&arrays.action) {
             hasher.update(v.to_le_bytes());
         }
-        for v in &sp.y {
-            hasher.update(v.to_le_bytes());
+        if layout == StateLayout::Lateral {
+            per_model.insert(m.name().to_string(), rows);
         }
-        let mut per_area = BTreeMap::new();
-        for a in 0..N_AREAS {
-            per_area.insert(
-                (a + 1).to_string(),
-                sp.area.iter().filter(|&&x| x == a as i64).count(),
-            );
-        }
-        simp_rows.insert(name.to_string(), per_area);
-        let mut per_model = BTreeMap::new();
-        for (layout, m) in cvae_sets() {
-            let CvaeArrays {
-                cond,
-                action,
-                event,
-            } = sp.cvae.get(&(layout, m)).cloned().unwrap_or_default();
-            let c = features::condition_len(m, layout);
-            let rows = action.len() / 4;
-            let d = out.join(cvae_dir(layout)).join(m.name()).join(name);
-            write_npy(&d.join("cond.npy"), &[rows, c], &cond)?;
-            write_npy(&d.join("action.npy"), &[rows, 4], &action)?;
-            write_npy(&d.join("event.npy"), &[rows], &event)?;
-            for v in cond.iter().chain(&action) {
-                hasher.update(v.to_le_bytes());
-            }
-            if layout == StateLayout::Lateral {
-                per_model.insert(m.name().to_string(), rows);
-            }
-        }
-        cvae_rows.insert(name.to_string(), per_model);
     }
+    Ok((per_area, per_model))
+}
+
+/// `summary.json` of what was gathered and written.
+fn summarise(
+    g: Gathered,
+    opts: &PrepareOptions,
+    simp_rows: BTreeMap<String, BTreeMap<String, usize>>,
+    cvae_rows: BTreeMap<String, BTreeMap<String, usize>>,
+    data_sha256: String,
+) -> Summary {
     let mut event_counts: BTreeMap<String, BTreeMap<String, usize>> = BTreeMap::new();
-    for e in &infos {
+    for e in &g.events {
         *event_counts
             .entry(e.split.name().to_string())
             .or_default()
             .entry(e.kind.name().to_string())
             .or_default() += 1;
     }
-    let summary = Summary {
+    let names = |layout: StateLayout| {
+        cvae_sets()
+            .filter(|(l, _)| *l == layout)
+            .map(|(l, m)| (m.name().to_string(), features::condition_names(m, l)))
+            .collect()
+    };
+    Summary {
         schema_version: SCHEMA_VERSION,
         feature_names: SIMP_FEATURES.clone(),
-        condition_names: cvae_sets()
-            .filter(|(l, _)| *l == StateLayout::Lateral)
-            .map(|(l, m)| (m.name().to_string(), features::condition_names(m, l)))
-            .collect(),
-        paper_condition_names: cvae_sets()
-            .filter(|(l, _)| *l == StateLayout::Paper)
-            .map(|(l, m)| (m.name().to_string(), features::condition_names(m, l)))
-            .collect(),
+        condition_names: names(StateLayout::Lateral),
+        paper_condition_names: names(StateLayout::Paper),
         inputs: opts.inputs,
-        sources,
+        sources: g.sources,
         split: serde_json::json!({
             "rule": if opts.ids_global { "sha256(seed, vehicle id) < test_fraction" } else { "sha256(seed, source file name, vehicle id) < test_fraction" },
             "test_fraction": opts.test_fraction,
@@ -466,15 +522,12 @@ pub fn prepare(
         simp_rows,
         cvae_rows,
         event_counts,
-        vehicles: vehicles
+        vehicles: g
+            .vehicles
             .iter()
             .map(|(k, v)| (k.name().to_string(), v.len()))
             .collect(),
-        data_sha256: hex(&hasher.finalize()),
-        events: infos,
-    };
-    let text = serde_json::to_string_pretty(&summary).map_err(|e| Error::Model(e.to_string()))?;
-    let p = out.join("summary.json");
-    std::fs::write(&p, text).map_err(|e| Error::io(&p, e))?;
-    Ok(summary)
+        data_sha256,
+        events: g.events,
+    }
 }
