@@ -21,6 +21,12 @@ pub fn models_dir() -> PathBuf {
     .to_path_buf()
 }
 
+/// A response body that must be JSON.
+fn json_body(bytes: &[u8]) -> Value {
+    serde_json::from_slice(bytes)
+        .unwrap_or_else(|e| panic!("non-JSON body ({e}): {:?}", String::from_utf8_lossy(bytes)))
+}
+
 /// A server started with `run()` on 127.0.0.1:0.
 pub struct TestServer {
     pub base: String,
@@ -100,10 +106,7 @@ impl TestServer {
         let status = r.status().as_u16();
         let headers = r.headers().clone();
         let bytes = r.bytes().await.expect("body");
-        let v = serde_json::from_slice(&bytes).unwrap_or_else(|e| {
-            panic!("non-JSON body ({e}): {:?}", String::from_utf8_lossy(&bytes))
-        });
-        (status, headers, v)
+        (status, headers, json_body(&bytes))
     }
 
     /// Posts raw bytes to /predict in the background (JSON content type); the task resolves
@@ -200,10 +203,7 @@ impl InProcess {
         let status = r.status().as_u16();
         let headers = r.headers().clone();
         let bytes = r.into_body().collect().await.expect("body").to_bytes();
-        let v = serde_json::from_slice(&bytes).unwrap_or_else(|e| {
-            panic!("non-JSON body ({e}): {:?}", String::from_utf8_lossy(&bytes))
-        });
-        (status, headers, v)
+        (status, headers, json_body(&bytes))
     }
 
     /// Posts a JSON value to /predict.
