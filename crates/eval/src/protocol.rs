@@ -101,24 +101,7 @@ pub(crate) fn label_prepared(prepared: &Path, split: SplitFilter) -> Result<Labe
             ),
         ));
     }
-    // Every source, re-read and smoothed as `prepare` did, checked against its hash.
-    let mut traffics: BTreeMap<String, Traffic> = BTreeMap::new();
-    for s in &summary.sources {
-        let path = Path::new(&s.path);
-        let road_path = road::beside(path);
-        if scenecast_data::prepare::sha256_file(path)? != s.sha256
-            || scenecast_data::prepare::sha256_file(&road_path)? != s.road_sha256
-        {
-            return Err(bad_data(
-                &s.path,
-                "file differs from the one `prepare` read (SHA-256 mismatch)".into(),
-            ));
-        }
-        let tracks = ngsim::read(path)?;
-        let traffic = Traffic::new(road::read(&road_path)?, &tracks, &Estimators::default());
-        traffics.insert(s.path.clone(), traffic);
-    }
-
+    let traffics = read_sources(&summary)?;
     let selected: Vec<(&EventInfo, Event)> = summary
         .events
         .iter()
@@ -128,86 +111,25 @@ pub(crate) fn label_prepared(prepared: &Path, split: SplitFilter) -> Result<Labe
             SplitFilter::All => true,
         })
         .map(|e| {
-            (
-                e,
-                Event {
-                    kind: e.kind,
-                    vehicle: e.vehicle,
-                    start: e.start,
-                    end: e.end,
-                },
-            )
+            let ev = Event {
+                kind: e.kind,
+                vehicle: e.vehicle,
+                start: e.start,
+                end: e.end,
+            };
+            (e, ev)
         })
         .collect();
     let mut event_counts: BTreeMap<String, u64> = BTreeMap::new();
     for (e, _) in &selected {
         *event_counts.entry(e.kind.name().to_string()).or_default() += 1;
     }
-
-    // Label every frame (SIMP rows) and every horizon start (cases), in parallel over events.
-    // Label every frame once: each is a SIMP row, and the frames h before the event end are
-    // also the cases (which keep the index of their row, for SIMP's output).
+    // Every frame is labelled once, in parallel over events: each is a SIMP row, and the
+    // frames h before the event end are also the cases (which keep the index of their row,
+    // for SIMP's output).
     let labelled: Vec<EventLabels> = selected
         .par_iter()
-        .map(|(e, ev)| {
-            let traffic = &traffics[&e.source];
-            let lane_change = ev.kind != EventKind::Keep;
-            let horizons: &[f64] = if lane_change {
-                &HORIZONS
-            } else {
-                &HORIZONS[..1]
-            };
-            let mut rows = Vec::new();
-            let mut cases = Vec::new();
-            for f in ev.start..ev.end {
-                let Some(lab) = events::label(traffic, ev, f, Inputs::Causal) else {
-                    continue;
-                };
-                rows.push(SimpRow {
-                    source: source_stem(&e.source),
-                    features: features::simp_features(&lab.scene.road, &lab.pred, &lab.neighbours),
-                    mask: std::array::from_fn(|a| lab.areas[a].exists),
-                    area: lab.area.index(),
-                    y_s: lab.y_s,
-                    y_t: lab.y_t,
-                    lane_change,
-                });
-                let steps = (ev.end - f) as usize;
-                let Some(hi) = horizons
-                    .iter()
-                    .position(|h| (h / DT).round() as usize == steps)
-                else {
-                    continue;
-                };
-                let Some(truth_pred) = future(traffic, &Agent::of(&lab.pred), f, steps) else {
-                    continue;
-                };
-                let truth_ref = if lab.reference.is_virtual() {
-                    None
-                } else {
-                    future(traffic, &lab.reference, f, steps)
-                };
-                let row = match lab.area.model() {
-                    MotionModel::Yield => Row::Yield,
-                    MotionModel::Pass | MotionModel::PassNoTime => Row::Pass,
-                    MotionModel::Keep => Row::Keep,
-                };
-                cases.push((
-                    rows.len() - 1,
-                    Case {
-                        row,
-                        horizon: hi,
-                        steps,
-                        lab,
-                        truth_pred,
-                        truth_ref,
-                    },
-                ));
-            }
-            // Longest horizon first, as the table reads.
-            cases.sort_by_key(|c| c.1.horizon);
-            (rows, cases)
-        })
+        .map(|(e, ev)| label_event(&traffics[&e.source], &e.source, ev))
         .collect();
     let mut simp_rows = Vec::new();
     let mut cases = Vec::new();
@@ -236,6 +158,86 @@ pub(crate) fn label_prepared(prepared: &Path, split: SplitFilter) -> Result<Labe
         case_row,
         case_event,
     })
+}
+
+/// Every source, re-read and filtered as `prepare` did, checked against its hash.
+fn read_sources(summary: &Summary) -> Result<BTreeMap<String, Traffic>> {
+    let mut traffics = BTreeMap::new();
+    for s in &summary.sources {
+        let path = Path::new(&s.path);
+        let road_path = road::beside(path);
+        if scenecast_data::prepare::sha256_file(path)? != s.sha256
+            || scenecast_data::prepare::sha256_file(&road_path)? != s.road_sha256
+        {
+            return Err(bad_data(
+                &s.path,
+                "file differs from the one `prepare` read (SHA-256 mismatch)".into(),
+            ));
+        }
+        let tracks = ngsim::read(path)?;
+        let traffic = Traffic::new(road::read(&road_path)?, &tracks, &Estimators::default());
+        traffics.insert(s.path.clone(), traffic);
+    }
+    Ok(traffics)
+}
+
+/// One event's frames as SIMP rows (causal inputs), and the frames that start a case at one
+/// of the horizons, longest first, each with the index of its row.
+fn label_event(traffic: &Traffic, source: &str, ev: &Event) -> EventLabels {
+    let lane_change = ev.kind != EventKind::Keep;
+    let horizons: &[f64] = if lane_change {
+        &HORIZONS
+    } else {
+        &HORIZONS[..1]
+    };
+    let mut rows = Vec::new();
+    let mut cases = Vec::new();
+    for f in ev.start..ev.end {
+        let Some(lab) = events::label(traffic, ev, f, Inputs::Causal) else {
+            continue;
+        };
+        rows.push(SimpRow {
+            source: source_stem(source),
+            features: features::simp_features(&lab.scene.road, &lab.pred, &lab.neighbours),
+            mask: std::array::from_fn(|a| lab.areas[a].exists),
+            area: lab.area.index(),
+            y_s: lab.y_s,
+            y_t: lab.y_t,
+            lane_change,
+        });
+        let steps = (ev.end - f) as usize;
+        let Some(hi) = horizons
+            .iter()
+            .position(|h| (h / DT).round() as usize == steps)
+        else {
+            continue;
+        };
+        let Some(truth_pred) = future(traffic, &Agent::of(&lab.pred), f, steps) else {
+            continue;
+        };
+        let truth_ref = if lab.reference.is_virtual() {
+            None
+        } else {
+            future(traffic, &lab.reference, f, steps)
+        };
+        let row = match lab.area.model() {
+            MotionModel::Yield => Row::Yield,
+            MotionModel::Pass | MotionModel::PassNoTime => Row::Pass,
+            MotionModel::Keep => Row::Keep,
+        };
+        let case = Case {
+            row,
+            horizon: hi,
+            steps,
+            lab,
+            truth_pred,
+            truth_ref,
+        };
+        cases.push((rows.len() - 1, case));
+    }
+    // Longest horizon first, as the table reads.
+    cases.sort_by_key(|c| c.1.horizon);
+    (rows, cases)
 }
 
 /// Whether the models were trained on the train split of this data's sources, so that its test
