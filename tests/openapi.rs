@@ -7,10 +7,17 @@ use common::{TestServer, scene};
 use serde_json::{Value, json};
 use std::collections::BTreeSet;
 
+/// YAML 1.2, as OpenAPI tools read it: only `true` and `false` are booleans (an unquoted `y`
+/// in an enum stays a string).
+fn parse_yaml(text: &str) -> Value {
+    serde_saphyr::from_str_with_options(text, serde_saphyr::options! { strict_booleans: true })
+        .unwrap()
+}
+
 fn spec() -> Value {
     let text =
         std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/openapi.yaml")).unwrap();
-    serde_yaml::from_str(&text).unwrap()
+    parse_yaml(&text)
 }
 
 /// Validates `instance` against `#/components/schemas/<name>` or an inline schema pointer.
@@ -96,7 +103,7 @@ async fn responses_match_the_spec_and_every_documented_status_is_exercised() {
     assert!(text.contains("scenecast_requests_total"));
     record("/metrics", "get", status, None);
     let (status, text) = s.get("/openapi.yaml").await;
-    assert_eq!(serde_yaml::from_str::<Value>(&text).unwrap(), spec);
+    assert_eq!(parse_yaml(&text), spec);
     record("/openapi.yaml", "get", status, None);
     s.stop().await.unwrap();
 
