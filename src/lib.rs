@@ -4,14 +4,6 @@
 //! facade over the workspace's layers, so that tests, benchmarks and users name one crate:
 //! the core's modules at the top (`scenecast::scene`, `scenecast::predictor`, ...), the other
 //! crates under their layer's name. docs/design.md has the crate map.
-//!
-//! | crate | owns |
-//! |---|---|
-//! | `scenecast-core` | scene, areas, features, SIMP, CVAE decoders, sampler, predictor, API types, errors, the `Net` trait |
-//! | `scenecast-tract` ([`tract`]) | ONNX `Net` with tract, model loading, untrained models (`modelgen`) |
-//! | `scenecast-data` ([`data`]) | NGSIM/highD readers, forward filter and smoother, events, `prepare`, `stats` |
-//! | `scenecast-eval` ([`eval`]) | evaluation protocol, scores, SIMP calibration fit, reports, plots |
-//! | `scenecast-server` ([`server`]) | HTTP configuration, admission, routes, error responses, metrics |
 
 pub use scenecast_core::*;
 pub use scenecast_data as data;

@@ -6,33 +6,22 @@ mod common;
 
 use axum::body::Body;
 use axum::http::{Request, StatusCode, header};
-use http_body_util::BodyExt;
-
-use scenecast::predictor::Predictor;
-use scenecast::server::{ServeArgs, app};
+use common::InProcess;
 use serde_json::{Value, json};
-use std::sync::{Arc, OnceLock};
-use tower::ServiceExt;
+use std::sync::OnceLock;
 
-fn predictor() -> Arc<Predictor> {
-    static P: OnceLock<Arc<Predictor>> = OnceLock::new();
-    P.get_or_init(|| {
-        let models = Arc::new(scenecast::tract::load_models(&common::models_dir()).unwrap());
-        Arc::new(Predictor::new(models, 2).unwrap())
-    })
-    .clone()
+/// One router on the test models for every test here.
+fn service() -> &'static InProcess {
+    static S: OnceLock<InProcess> = OnceLock::new();
+    S.get_or_init(InProcess::start)
 }
 
-/// Sends one request to a fresh router with the default configuration.
+/// Sends one request; the body as JSON, or as a string when it is not JSON.
 async fn send(req: Request<Body>) -> (StatusCode, Value) {
-    let mut args = ServeArgs::defaults();
-    args.deadline_ms = 30_000; // debug builds on a shared machine
-    let resp = app(&args, predictor()).oneshot(req).await.unwrap();
-    let status = resp.status();
-    let bytes = resp.into_body().collect().await.unwrap().to_bytes();
+    let (status, _, bytes) = service().send(req).await;
     let body = serde_json::from_slice(&bytes)
         .unwrap_or(Value::String(String::from_utf8_lossy(&bytes).into_owned()));
-    (status, body)
+    (StatusCode::from_u16(status).expect("status"), body)
 }
 
 fn post(body: &Value) -> Request<Body> {
@@ -51,7 +40,7 @@ async fn ready_and_healthy_with_models_loaded() {
     assert_eq!(b["status"], "ready");
     assert_eq!(
         b["model_version"],
-        predictor().models().manifest.model_version
+        service().predictor.models().manifest.model_version
     );
 }
 

@@ -27,6 +27,17 @@ fn json_body(bytes: &[u8]) -> Value {
         .unwrap_or_else(|e| panic!("non-JSON body ({e}): {:?}", String::from_utf8_lossy(bytes)))
 }
 
+/// The default arguments on the test models with 2 workers, then `tweak`.
+pub fn test_args(tweak: impl FnOnce(&mut ServeArgs)) -> ServeArgs {
+    let mut args = ServeArgs::defaults();
+    args.models = models_dir();
+    args.workers = 2;
+    // Debug builds on a shared 2-core machine: the deadline is tested where it is set.
+    args.deadline_ms = 30_000;
+    tweak(&mut args);
+    args
+}
+
 /// A server started with `run()` on 127.0.0.1:0.
 pub struct TestServer {
     pub base: String,
@@ -39,12 +50,7 @@ impl TestServer {
     /// Starts a server with the test models and `tweak` applied to the default arguments;
     /// waits until it is ready when `wait_ready`.
     pub async fn start_with(tweak: impl FnOnce(&mut ServeArgs), wait_ready: bool) -> TestServer {
-        let mut args = ServeArgs::defaults();
-        args.models = models_dir();
-        args.workers = 2;
-        // Debug builds on a shared 2-core machine: the deadline is tested where it is set.
-        args.deadline_ms = 30_000;
-        tweak(&mut args);
+        let args = test_args(tweak);
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
             .await
             .expect("bind");
@@ -159,23 +165,23 @@ impl TestServer {
 /// tests that are about requests and responses rather than connections or the lifecycle.
 pub struct InProcess {
     app: axum::Router,
+    /// The predictor the router serves.
+    pub predictor: std::sync::Arc<scenecast::predictor::Predictor>,
 }
 
 impl InProcess {
     /// The router with the test models and `tweak` applied to the default arguments (models
     /// loaded before it answers, so it is ready at once).
     pub fn start_with(tweak: impl FnOnce(&mut ServeArgs)) -> InProcess {
-        let mut args = ServeArgs::defaults();
-        args.models = models_dir();
-        args.workers = 2;
-        args.deadline_ms = 30_000;
-        tweak(&mut args);
+        let args = test_args(tweak);
         let models = scenecast::tract::load_models(&args.models).expect("models load");
-        let predictor =
+        let predictor = std::sync::Arc::new(
             scenecast::predictor::Predictor::new(std::sync::Arc::new(models), args.worker_count())
-                .expect("predictor");
+                .expect("predictor"),
+        );
         InProcess {
-            app: scenecast::server::app(&args, std::sync::Arc::new(predictor)),
+            app: scenecast::server::app(&args, predictor.clone()),
+            predictor,
         }
     }
 
@@ -184,9 +190,17 @@ impl InProcess {
         Self::start_with(|_| {})
     }
 
-    async fn send(&self, req: axum::http::Request<axum::body::Body>) -> axum::response::Response {
+    /// Sends one request; returns status, headers and the whole body.
+    pub async fn send(
+        &self,
+        req: axum::http::Request<axum::body::Body>,
+    ) -> (u16, axum::http::HeaderMap, axum::body::Bytes) {
+        use http_body_util::BodyExt;
         use tower::ServiceExt;
-        self.app.clone().oneshot(req).await.expect("infallible")
+        let r = self.app.clone().oneshot(req).await.expect("infallible");
+        let (status, headers) = (r.status().as_u16(), r.headers().clone());
+        let bytes = r.into_body().collect().await.expect("body").to_bytes();
+        (status, headers, bytes)
     }
 
     /// Posts raw bytes to /predict; returns status, headers and parsed JSON body.
@@ -194,15 +208,11 @@ impl InProcess {
         &self,
         body: impl Into<axum::body::Body>,
     ) -> (u16, axum::http::HeaderMap, Value) {
-        use http_body_util::BodyExt;
         let req = axum::http::Request::post("/predict")
             .header("content-type", "application/json")
             .body(body.into())
             .expect("request");
-        let r = self.send(req).await;
-        let status = r.status().as_u16();
-        let headers = r.headers().clone();
-        let bytes = r.into_body().collect().await.expect("body").to_bytes();
+        let (status, headers, bytes) = self.send(req).await;
         (status, headers, json_body(&bytes))
     }
 
@@ -216,13 +226,10 @@ impl InProcess {
 
     /// GET a path; returns status and body text.
     pub async fn get(&self, path: &str) -> (u16, String) {
-        use http_body_util::BodyExt;
         let req = axum::http::Request::get(path)
             .body(axum::body::Body::empty())
             .expect("request");
-        let r = self.send(req).await;
-        let status = r.status().as_u16();
-        let bytes = r.into_body().collect().await.expect("body").to_bytes();
+        let (status, _, bytes) = self.send(req).await;
         (status, String::from_utf8_lossy(&bytes).into_owned())
     }
 

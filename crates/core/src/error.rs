@@ -156,6 +156,16 @@ impl Error {
         }
     }
 
+    /// A data file at `path` that is not the JSON it should be (where the parser stopped).
+    pub fn json(path: &std::path::Path, e: &serde_json::Error) -> Error {
+        Error::Data {
+            path: path.display().to_string(),
+            line: e.line(),
+            column: e.column().to_string(),
+            reason: e.to_string(),
+        }
+    }
+
     /// The field the error is about, when there is one.
     pub fn field_name(&self) -> Option<&str> {
         match self {

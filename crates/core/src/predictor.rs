@@ -143,7 +143,6 @@ impl Predictor {
             groups.iter().map(|_| Mutex::new(None)).collect();
         let described: Vec<Mutex<Option<Vec<AreaPrediction>>>> =
             plans.iter().map(|_| Mutex::new(None)).collect();
-        let run_group = |group: &[(usize, usize)]| self.sample_group(req, plans, group, cancel);
         let drain = || {
             while let Some(job) = jobs.get(next.fetch_add(1, Ordering::Relaxed)) {
                 if cancel.is_cancelled() {
@@ -152,7 +151,7 @@ impl Predictor {
                 }
                 match *job {
                     Job::Group(g) => {
-                        let r = run_group(&groups[g]);
+                        let r = self.run_group(req, plans, &groups[g], cancel);
                         if let Ok(mut slot) = group_out[g].lock() {
                             *slot = Some(r);
                         }
@@ -177,10 +176,10 @@ impl Predictor {
         collect(plans, groups, group_out, described)
     }
 
-    /// Samples one group of (target, area) tasks; the response parts made of the samples are
-    /// built here, on the worker, so that they are balanced with the sampling rather than left
-    /// to a serial tail.
-    fn sample_group(
+    /// Samples one group of (target, area) tasks with `sampler::sample_group`; the response
+    /// parts made of the samples are built here, on the worker, so that they are balanced with
+    /// the sampling rather than left to a serial tail.
+    fn run_group(
         &self,
         req: &ValidRequest,
         plans: &[TargetPlan],

@@ -415,37 +415,27 @@ struct StepCheck<'a> {
 }
 
 impl StepCheck<'_> {
-    /// Row `k`'s action, in road coordinates.
-    fn action(&self, rows: &[Row], k: usize, actions: &[f32], runs: &[TaskRun]) -> [f32; N_ACTION] {
-        let (t, _, role) = rows[k];
-        let a: [f32; N_ACTION] = std::array::from_fn(|c| actions[k * N_ACTION + c]);
+    /// A row's action `a` (the decoder's output), in road coordinates.
+    fn action(&self, (t, _, role): Row, a: &[f32], runs: &[TaskRun]) -> [f32; N_ACTION] {
+        let a: [f32; N_ACTION] = std::array::from_fn(|c| a[c]);
         features::action_to_road(self.layout, runs[t].geometry(role).side, &a)
     }
 
-    /// Checks row `k`'s action; if it is feasible, leaves the next state in `next[k]`.
-    fn check(
-        &self,
-        rows: &[Row],
-        k: usize,
-        actions: &[f32],
-        next: &mut [Option<JointState>],
-        runs: &[TaskRun],
-    ) -> bool {
-        let (t, i, role) = rows[k];
-        let a = self.action(rows, k, actions, runs);
+    /// The row's next state if its action `a` is feasible.
+    fn check(&self, row: Row, a: &[f32], runs: &[TaskRun]) -> Option<JointState> {
+        let (t, i, role) = row;
+        let a = self.action(row, a, runs);
         let s = runs[t].roll[i].joint(role);
-        match self
-            .opts
+        self.opts
             .limits
             .check(&s, &a, self.kind, DT, &runs[t].footprints(role))
-        {
-            Ok(n) => {
-                next[k] = Some(n);
-                true
-            }
-            Err(_) => false,
-        }
+            .ok()
     }
+}
+
+/// Row `k`'s action in a buffer of actions.
+fn action_of(actions: &[f32], k: usize) -> &[f32] {
+    &actions[k * N_ACTION..(k + 1) * N_ACTION]
 }
 
 impl Batch {
@@ -469,12 +459,13 @@ impl Batch {
             opts,
         };
         self.next.clear();
-        self.next.resize(self.rows.len(), None);
         self.bad.clear();
-        for k in 0..self.rows.len() {
-            if !step.check(&self.rows, k, &self.actions, &mut self.next, runs) {
+        for (k, &row) in self.rows.iter().enumerate() {
+            let next = step.check(row, action_of(&self.actions, k), runs);
+            if next.is_none() {
                 self.bad.push(k);
             }
+            self.next.push(next);
         }
         self.redraw(decoder, session, runs, &step, cancel)?;
         self.clamp_the_rest(runs, &step);
@@ -548,11 +539,13 @@ impl Batch {
             charge_call(runs, self.bad.iter().map(|&k| self.rows[k].0));
             for (q, &k) in self.bad.iter().enumerate() {
                 self.actions[k * N_ACTION..(k + 1) * N_ACTION]
-                    .copy_from_slice(&self.redrawn[q * N_ACTION..(q + 1) * N_ACTION]);
+                    .copy_from_slice(action_of(&self.redrawn, q));
             }
             let (rows, actions, next) = (&self.rows, &self.actions, &mut self.next);
-            self.bad
-                .retain(|&k| !step.check(rows, k, actions, next, runs));
+            self.bad.retain(|&k| {
+                next[k] = step.check(rows[k], action_of(actions, k), runs);
+                next[k].is_none()
+            });
         }
         Ok(())
     }
@@ -562,7 +555,7 @@ impl Batch {
     fn clamp_the_rest(&mut self, runs: &mut [TaskRun], step: &StepCheck<'_>) {
         for &k in &self.bad {
             let (t, i, role) = self.rows[k];
-            let a = step.action(&self.rows, k, &self.actions, runs);
+            let a = step.action(self.rows[k], action_of(&self.actions, k), runs);
             let run = &mut runs[t];
             run.redraws.step_clamped += 1;
             let s = run.roll[i].joint(role);

@@ -13,8 +13,8 @@ use crate::features::N_SIMP_FEATURES;
 use crate::gmm::{Gmm2, RAW_PER_COMPONENT};
 use crate::manifest::SimpSpec;
 use crate::net::{Net, NetLoader};
+pub use crate::simp_calibration::SimpOutput;
 use crate::simp_calibration::{RawSimp, SimpCalibration};
-pub use crate::simp_calibration::{SimpOutput, masked_softmax};
 use std::path::Path;
 use std::sync::Arc;
 

@@ -219,12 +219,7 @@ impl Summary {
     /// Reads `summary.json` of a prepared directory.
     pub fn read(path: &Path) -> Result<Summary> {
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-        serde_json::from_str(&text).map_err(|e| Error::Data {
-            path: path.display().to_string(),
-            line: e.line(),
-            column: "-".into(),
-            reason: e.to_string(),
-        })
+        serde_json::from_str(&text).map_err(|e| Error::json(path, &e))
     }
 }
 

@@ -10,12 +10,7 @@ use std::path::{Path, PathBuf};
 pub fn read(path: &Path) -> Result<Road> {
     let shown = path.display().to_string();
     let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-    let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| Error::Data {
-        path: shown.clone(),
-        line: e.line(),
-        column: e.column().to_string(),
-        reason: e.to_string(),
-    })?;
+    let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| Error::json(path, &e))?;
     let (key, scale) = if v.get("lane_markings_m").is_some() {
         ("lane_markings_m", 1.0)
     } else {

@@ -2,11 +2,12 @@
 //!
 //! Habits taken from text-embeddings-inference's router: clap arguments with environment
 //! fallbacks, a [`run`] entry point tests call on a loopback listener, one mapping from
-//! [`Error`] to status codes ([`AppError`]), bounded concurrency with a fast 503, a per-request deadline,
-//! graceful shutdown, and Prometheus metrics through the `metrics` crate. Admission reads the
-//! body first (timed), bounds the request's cost and response size, then takes a slot and a
-//! share of the compute budget; the computation is cancelled at its deadline or when the
-//! client goes away (docs/reliability.md). `connections` is the accept loop beneath.
+//! [`Error`] to status codes ([`AppError`]), bounded concurrency with a fast 503, a
+//! per-request deadline, graceful shutdown, and Prometheus metrics through the `metrics`
+//! crate. Admission reads the body first (timed), bounds the request's cost and response size,
+//! then takes a slot and a share of the compute budget; the computation is cancelled at its
+//! deadline or when the client goes away (docs/reliability.md). `connections` is the accept
+//! loop beneath.
 
 mod connections;
 
