@@ -54,6 +54,29 @@ paths:
                   samples: 32
                   seed: 7
                   output: { samples_per_area: 2, decimals: 2 }
+              planner_round_trip:
+                summary: A planner's cycle - what will vehicle 1 do if the ego (vehicle 2) keeps its speed, or brakes? Vehicle 1 comes with its last second of track, and a what-if fixes when it would pass.
+                value:
+                  scene:
+                    road: { lane_markings: [0.0, 3.6, 7.2, 10.8, 14.4] }
+                    vehicles:
+                      - { id: 1, x: 5.4, y: 100.0, history: { t: [-1, -0.9, -0.8, -0.7, -0.6, -0.5, -0.4, -0.3, -0.2, -0.1], x: [5.6, 5.58, 5.56, 5.54, 5.52, 5.5, 5.48, 5.46, 5.44, 5.42], y: [80.15, 82.121, 84.096, 86.073, 88.054, 90.037, 92.024, 94.013, 96.006, 98.001] } }
+                      - { id: 2, x: 1.8, y: 92.0, speed: 22.0 }
+                      - { id: 3, x: 1.8, y: 125.0, speed: 21.0 }
+                      - { id: 5, x: 5.5, y: 130.0, speed: 18.5 }
+                      - { id: 6, x: 9.0, y: 108.0, speed: 17.0, length: 12.0, width: 2.5 }
+                      - { id: 7, x: 9.1, y: 80.0, speed: 18.0 }
+                  targets: [1]
+                  samples: 32
+                  seed: 7
+                  ego:
+                    id: 2
+                    plans:
+                      - { name: keep_speed, x: [1.8, 1.8, 1.8, 1.8, 1.8, 1.8, 1.8, 1.8, 1.8, 1.8, 1.8, 1.8, 1.8, 1.8, 1.8, 1.8, 1.8, 1.8, 1.8, 1.8], y: [94.2, 96.4, 98.6, 100.8, 103, 105.2, 107.4, 109.6, 111.8, 114, 116.2, 118.4, 120.6, 122.8, 125, 127.2, 129.4, 131.6, 133.8, 136], speed: [22, 22, 22, 22, 22, 22, 22, 22, 22, 22, 22, 22, 22, 22, 22, 22, 22, 22, 22, 22] }
+                      - { name: brake, x: [1.8, 1.8, 1.8, 1.8, 1.8, 1.8, 1.8, 1.8, 1.8, 1.8, 1.8, 1.8, 1.8, 1.8, 1.8, 1.8, 1.8, 1.8, 1.8, 1.8], y: [94.19, 96.34, 98.47, 100.56, 102.62, 104.66, 106.66, 108.64, 110.58, 112.5, 114.38, 116.24, 118.06, 119.86, 121.62, 123.36, 125.06, 126.74, 128.38, 130], speed: [21.7, 21.4, 21.1, 20.8, 20.5, 20.2, 19.9, 19.6, 19.3, 19, 18.7, 18.4, 18.1, 17.8, 17.5, 17.2, 16.9, 16.6, 16.3, 16] }
+                  what_if:
+                    - { target: 1, overrides: [{ area: 2, ttlc: 2.0 }] }
+                  output: { samples_per_area: 2, decimals: 2 }
       responses:
         '200':
           description: Predictions, one per target in request order.
@@ -186,17 +209,100 @@ components:
     Vehicle:
       type: object
       additionalProperties: false
-      required: [id, x, y, speed]
+      required: [id, x, y]
+      description: >-
+        A vehicle's state, given (speed, lateral_velocity, acceleration) or tracked from its
+        history. `speed` is required unless `history` is given. When both are given the
+        history wins: the state (x, y, speed, lateral_velocity, acceleration) is the causal
+        tracker's estimate at t = 0 - the forward EKF the data path runs, so that the features
+        are computed as in training - and the given speed, lateral_velocity and acceleration are
+        not used; x and y are the last measurement of the track.
       properties:
         id: { type: integer, minimum: 0, description: 'Unique within the scene.' }
         x: { type: number, description: 'Lateral centre (m); within 1 m of the road.' }
         y: { type: number, description: 'Longitudinal front position (m), |y| <= 1e6.' }
-        speed: { type: number, minimum: -0.5, maximum: 90, description: 'm/s; down to -0.5 (tracker noise on a stopped vehicle) is taken as 0.' }
+        speed: { type: number, minimum: -0.5, maximum: 90, description: 'm/s; down to -0.5 (tracker noise on a stopped vehicle) is taken as 0. Required unless `history` is given.' }
         lateral_velocity: { type: number, default: 0, minimum: -10, maximum: 10 }
         acceleration: { type: number, default: 0, minimum: -20, maximum: 20 }
         length: { type: number, default: 4.5, minimum: 0.5, maximum: 40 }
         width: { type: number, default: 1.8, minimum: 0.3, maximum: 5 }
         lane: { type: [integer, 'null'], minimum: 1, description: 'Derived from x when absent. When given, x must lie within the lane or at most 1 m outside its markings (a lane change straddles the marking); otherwise 422.' }
+        history: { $ref: '#/components/schemas/History' }
+    History:
+      type: object
+      additionalProperties: false
+      required: [t, x, y]
+      description: >-
+        Positions measured before the snapshot (0.1 s apart in the data the models learnt from;
+        gaps allowed); the vehicle's own x, y are the measurement at t = 0. Times must increase
+        strictly and stay below 0; a step faster than 90 m/s is a jump (422 naming the point).
+      properties:
+        t: { type: array, minItems: 1, maxItems: 100, items: { type: number, minimum: -10, exclusiveMaximum: 0 }, description: 'Seconds relative to the snapshot.' }
+        x: { type: array, minItems: 1, maxItems: 100, items: { type: number }, description: 'Lateral centres (m), one per time.' }
+        y: { type: array, minItems: 1, maxItems: 100, items: { type: number }, description: 'Front positions (m), one per time.' }
+    Plan:
+      type: object
+      additionalProperties: false
+      required: [x, y, speed]
+      description: >-
+        One candidate plan of the ego: its states at t = 0.1, 0.2, ... s (point k at (k + 1)
+        0.1 s, like the points of a returned track), up to the longest horizon; points past
+        the request's horizon are not used, and a plan shorter than it is held at its last speed
+        and lateral position. Speeds 0-90 m/s; a point more than 9 m (0.1 s at 90 m/s) from the
+        one before - the first from the ego's position - is a jump (422 naming the point).
+      properties:
+        name: { type: string, maxLength: 64, description: 'Echoed in the response.' }
+        x: { type: array, minItems: 1, maxItems: 80, items: { type: number } }
+        y: { type: array, minItems: 1, maxItems: 80, items: { type: number } }
+        speed: { type: array, minItems: 1, maxItems: 80, items: { type: number, minimum: 0, maximum: 90 } }
+    Ego:
+      type: object
+      additionalProperties: false
+      required: [id, plans]
+      description: >-
+        The autonomous car and its candidate plans. The response then carries, beside the
+        predictions without a plan, one prediction set per plan (`plans`, in this order). In
+        every area in which the ego takes part - as the reference vehicle, as an observed vehicle
+        of the motion model (the predicted vehicle's leader, the gap's follower, the reference's
+        leader) or as the leader after a pass - the ego follows the plan instead of the decoder's
+        reference action, and the predicted vehicle's actions are decoded from conditions that
+        hold the planned ego state at every step; its feasibility and final-state checks still
+        apply. Areas without the ego carry the samples without a plan. SIMP and the areas are
+        computed once for all plans, and SIMP's weights are not re-weighted by a plan. Seeds: a
+        plan's samples depend on the seed and the plan only (every set draws from the same
+        per-area streams), so two plans in one request give what two single-plan requests with
+        the same seed give. The ego is not predicted: it is left out of the default targets and
+        refused as a named one.
+      properties:
+        id: { type: integer, minimum: 0, description: 'A vehicle of the scene.' }
+        plans: { type: array, minItems: 1, maxItems: 8, items: { $ref: '#/components/schemas/Plan' } }
+    AreaOverride:
+      type: object
+      additionalProperties: false
+      required: [area]
+      properties:
+        area: { type: integer, minimum: 1, maximum: 5, description: 'An existing area of the target (a masked one is 422).' }
+        model:
+          enum: [yield, pass]
+          description: >-
+            The motion model to use instead of the area's own (lane-change areas). A forced yield
+            enters the gap behind the area's reference vehicle, a forced pass the gap ahead of
+            it, each observing the vehicles that model observes; the final-state check is off for
+            the area (SIMP's destination distribution describes its own model). Forcing yield
+            needs a real reference vehicle.
+        ttlc: { type: number, minimum: 0.1, maximum: 30, description: 'T (s) for every sample instead of a draw from the TTLC distribution (lane-change areas); at most sampler.max_ttlc.' }
+    WhatIf:
+      type: object
+      additionalProperties: false
+      required: [target]
+      description: >-
+        What-if options of one target, as in the paper's robustness tests. The response marks
+        what they changed in each area's `overridden`.
+      properties:
+        target: { type: integer, minimum: 0, description: 'One of the request''s targets, once.' }
+        areas: { type: array, minItems: 1, maxItems: 5, items: { type: integer, minimum: 1, maximum: 5 }, description: 'Sample only these existing areas; the weights are renormalised over them.' }
+        weights: { type: array, minItems: 5, maxItems: 5, items: { type: number, minimum: 0 }, description: 'Weights instead of SIMP''s, in area order; 0 for masked areas, not all 0; normalised.' }
+        overrides: { type: array, maxItems: 5, items: { $ref: '#/components/schemas/AreaOverride' } }
     Scene:
       type: object
       additionalProperties: false
@@ -266,6 +372,8 @@ components:
         seed: { type: [integer, 'null'], minimum: 0, description: 'Same seed, same response. Random (and reported) when absent; a server-chosen seed is below 2^53, so a client reading numbers as doubles can send it back. Seeds of your own above 2^53 - 1 work but do not survive such clients.' }
         sampler: { $ref: '#/components/schemas/SamplerOptions' }
         output: { $ref: '#/components/schemas/OutputOptions' }
+        ego: { $ref: '#/components/schemas/Ego' }
+        what_if: { type: array, maxItems: 32, items: { $ref: '#/components/schemas/WhatIf' } }
     Redraws:
       type: object
       additionalProperties: false
@@ -376,6 +484,11 @@ components:
         redraws: { $ref: '#/components/schemas/Redraws' }
         summary: { $ref: '#/components/schemas/StepSummary' }
         samples: { type: array, items: { $ref: '#/components/schemas/Sample' } }
+        overridden:
+          type: array
+          items: { enum: [weight, model, ttlc] }
+          description: 'What a what-if changed here; with `model`, the `model` field is the forced one.'
+        conditioned_on_plan: { type: boolean, description: 'In a plan''s set: the ego takes part in this area, so its samples follow the plan (absent: they are the samples without a plan).' }
     TargetPrediction:
       type: object
       additionalProperties: false
@@ -389,6 +502,25 @@ components:
           type: array
           description: 'SIMP inputs far outside the training data (past the manifest''s training range by more than 10 % of its width): trust this prediction less. Empty when none are, or when the models record no training ranges.'
           items: { $ref: '#/components/schemas/OutOfRange' }
+        state:
+          type: object
+          additionalProperties: false
+          required: [x, y, speed, lateral_velocity, acceleration]
+          description: 'The state the prediction starts from, when the tracker estimated it from the target''s history.'
+          properties:
+            x: { type: number }
+            y: { type: number }
+            speed: { type: number }
+            lateral_velocity: { type: number }
+            acceleration: { type: number }
+    PlanPrediction:
+      type: object
+      additionalProperties: false
+      required: [ego, predictions]
+      properties:
+        name: { type: string }
+        ego: { $ref: '#/components/schemas/Track' }
+        predictions: { type: array, items: { $ref: '#/components/schemas/TargetPrediction' }, description: 'One per target, in request order.' }
     OutOfRange:
       type: object
       additionalProperties: false
@@ -408,7 +540,8 @@ components:
         dt: { type: number }
         horizon: { type: number }
         samples: { type: integer }
-        predictions: { type: array, items: { $ref: '#/components/schemas/TargetPrediction' } }
+        predictions: { type: array, items: { $ref: '#/components/schemas/TargetPrediction' }, description: 'One per target, in request order: the predictions without a plan.' }
+        plans: { type: array, items: { $ref: '#/components/schemas/PlanPrediction' }, description: 'With `ego` in the request: one prediction set per plan, in plan order.' }
         redraws: { $ref: '#/components/schemas/Redraws' }
         compute_ms: { type: number }
     ModelInfo:
@@ -426,7 +559,7 @@ components:
         limits:
           type: object
           additionalProperties: false
-          required: [max_body_bytes, max_vehicles, max_lanes, max_targets, max_samples, max_horizon, max_request_rows, max_response_bytes, compute_budget_rows, max_concurrent, deadline_ms, body_timeout_ms, header_timeout_ms]
+          required: [max_body_bytes, max_vehicles, max_lanes, max_targets, max_samples, max_horizon, max_request_rows, max_response_bytes, max_plans, compute_budget_rows, max_concurrent, deadline_ms, body_timeout_ms, header_timeout_ms]
           properties:
             max_body_bytes: { type: integer }
             max_vehicles: { type: integer }
@@ -434,9 +567,10 @@ components:
             max_targets: { type: integer }
             max_samples: { type: integer }
             max_horizon: { type: number }
-            max_request_rows: { type: integer, description: 'Most decoder rows a request may cost in the worst case: targets x samples x horizon steps x 2 x (1 + max_sample_redraws) x (1 + max_step_redraws); more is 422.' }
+            max_request_rows: { type: integer, description: 'Most decoder rows a request may cost in the worst case: targets x samples x horizon steps x (1 + plans) x 2 x (1 + max_sample_redraws) x (1 + max_step_redraws); more is 422.' }
             max_response_bytes: { type: integer, description: 'Largest response a request may ask for (estimated at admission from the output options); more is 422.' }
-            compute_budget_rows: { type: integer, description: 'Decoder rows without redraws (targets x samples x steps) all admitted requests may hold at once; a request that does not fit now gets 503 over_budget.' }
+            max_plans: { type: integer, description: 'Most candidate plans of the ego per request.' }
+            compute_budget_rows: { type: integer, description: 'Decoder rows without redraws (targets x samples x steps x (1 + plans)) all admitted requests may hold at once; a request that does not fit now gets 503 over_budget.' }
             max_concurrent: { type: integer }
             deadline_ms: { type: integer }
             body_timeout_ms: { type: integer }

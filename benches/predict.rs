@@ -36,6 +36,34 @@ fn load(name: &str) -> PredictRequest {
     PredictRequest::from_json(&std::fs::read(&path).expect("example request")).expect("parse")
 }
 
+/// Candidate plans for vehicle 1765 of request16.json (lane 2, not a target, the reference of
+/// five of the sampled areas): hold the speed, brake, accelerate, brake hard; 4 s each.
+fn ego_plans(n: usize) -> scenecast::ego_plan::EgoInput {
+    let (x, y0, v0) = (5.49, 409.388, 15.666);
+    let plans = [0.0, -2.0, 1.0, -4.0]
+        .iter()
+        .take(n)
+        .map(|&a| {
+            let (mut y, mut v) = (y0, v0);
+            let (mut ys, mut vs) = (vec![], vec![]);
+            for _ in 0..40 {
+                let v2 = f64::max(v + a * 0.1, 0.0);
+                y += 0.5 * (v + v2) * 0.1;
+                v = v2;
+                ys.push(y);
+                vs.push(v);
+            }
+            scenecast::ego_plan::PlanInput {
+                name: Some(format!("a = {a} m/s^2")),
+                x: vec![x; 40],
+                y: ys,
+                speed: vs,
+            }
+        })
+        .collect();
+    scenecast::ego_plan::EgoInput { id: 1765, plans }
+}
+
 fn main() {
     let dir = std::env::var("SCENECAST_MODELS")
         .map(PathBuf::from)
@@ -56,28 +84,64 @@ fn main() {
         "| case | median ms | p90 ms | CPU ms per request | decoder calls | redraws (step / trajectory) |"
     );
     println!("|---|---|---|---|---|---|");
+    // (label, request, iterations, redraws off, summaries only, candidate plans of the ego)
     let cases = [
-        ("1 target, N_s=128, 4 s", "request.json", 300, false, false),
-        ("1 target, redraws off", "request.json", 300, true, false),
+        (
+            "1 target, N_s=128, 4 s",
+            "request.json",
+            300,
+            false,
+            false,
+            0,
+        ),
+        ("1 target, redraws off", "request.json", 300, true, false, 0),
         (
             "16 targets, N_s=128, 4 s",
             "request16.json",
             60,
             false,
             false,
+            0,
         ),
-        ("16 targets, redraws off", "request16.json", 60, true, false),
+        (
+            "16 targets, redraws off",
+            "request16.json",
+            60,
+            true,
+            false,
+            0,
+        ),
         (
             "16 targets, summaries only",
             "request16.json",
             60,
             false,
             true,
+            0,
+        ),
+        (
+            "16 targets x 1 candidate plan",
+            "request16.json",
+            60,
+            false,
+            false,
+            1,
+        ),
+        (
+            "16 targets x 4 candidate plans",
+            "request16.json",
+            60,
+            false,
+            false,
+            4,
         ),
     ];
-    for (label, file, iters, no_redraws, summaries_only) in cases {
+    for (label, file, iters, no_redraws, summaries_only, plans) in cases {
         let mut req = load(file);
         req.output = OutputOptions::default();
+        if plans > 0 {
+            req.ego = Some(ego_plans(plans));
+        }
         if summaries_only {
             // What a planner that reads only the per-step Gaussians pays: no tracks built.
             req.output.samples_per_area = Some(0);

@@ -19,21 +19,33 @@ fn run_predict(path: &std::path::Path) -> std::process::Output {
 
 #[tokio::test]
 async fn cli_predict_matches_the_server() {
-    let req = json!({"scene": scene(), "targets": [1, 6], "samples": 40, "seed": 99});
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("request.json");
-    std::fs::write(&path, serde_json::to_vec(&req).unwrap()).unwrap();
-    let out = run_predict(&path);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let cli: Value = serde_json::from_slice(&out.stdout).unwrap();
+    // A plain request, and a planner's: a tracked target, ego plans and a what-if.
+    let mut tracked = scene();
+    tracked["vehicles"][0] = json!({"id": 1, "x": 5.4, "y": 100.0,
+        "history": {"t": [-0.3, -0.2, -0.1], "x": [5.46, 5.44, 5.42], "y": [94.0, 96.0, 98.0]}});
+    let hold: Vec<f64> = (1..=20).map(|k| 92.0 + 2.2 * k as f64).collect();
+    let requests = [
+        json!({"scene": scene(), "targets": [1, 6], "samples": 40, "seed": 99}),
+        json!({"scene": tracked, "targets": [1, 6], "samples": 40, "seed": 99,
+               "ego": {"id": 2, "plans": [{"name": "hold", "x": vec![1.8; 20], "y": hold, "speed": vec![22.0; 20]}]},
+               "what_if": [{"target": 1, "areas": [1, 2, 5], "overrides": [{"area": 2, "ttlc": 1.5}]}]}),
+    ];
     let s = TestServer::start().await;
-    let (status, server) = s.post(&req).await;
-    assert_eq!(status, 200);
-    assert_eq!(strip_timing(cli), strip_timing(server));
+    for req in requests {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("request.json");
+        std::fs::write(&path, serde_json::to_vec(&req).unwrap()).unwrap();
+        let out = run_predict(&path);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let cli: Value = serde_json::from_slice(&out.stdout).unwrap();
+        let (status, server) = s.post(&req).await;
+        assert_eq!(status, 200, "{server}");
+        assert_eq!(strip_timing(cli), strip_timing(server));
+    }
     s.stop().await.unwrap();
 }
 

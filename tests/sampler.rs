@@ -49,6 +49,9 @@ fn run(
         n,
         horizon_steps: 40,
         seed: 3,
+        ego: None,
+        fixed_ttlc: None,
+        final_check: true,
     };
     let decoders = Decoders {
         area: models.decoder(area.model()).unwrap(),

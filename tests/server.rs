@@ -247,17 +247,17 @@ async fn bad_input_gets_a_4xx_naming_the_field() {
         axum::body::Body::from(
             "{\"scene\": {\"road\": {\"lane_markings\": [0, NaN]}, \"vehicles\": []}}",
         ),
-        400,
-        "malformed_json",
-        None,
+        422,
+        "invalid_field",
+        Some("scene.road.lane_markings[1]"),
     ));
     cases.push((
         axum::body::Body::from(
             "{\"scene\": {\"road\": {\"lane_markings\": [0, 1e999]}, \"vehicles\": []}}",
         ),
-        400,
-        "malformed_json",
-        None,
+        422,
+        "invalid_field",
+        Some("scene.road.lane_markings[1]"),
     ));
     cases.push((
         axum::body::Body::from(with(|b| b["scene"]["vehicles"][0]["speed"] = json!("fast"))),

@@ -53,7 +53,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         for f in [
             &mut v.x,
             &mut v.y,
-            &mut v.speed,
             &mut v.lateral_velocity,
             &mut v.acceleration,
             &mut v.length,
@@ -61,6 +60,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         ] {
             *f = round(*f);
         }
+        v.speed = v.speed.map(round);
     }
     let mut by_distance: Vec<(f64, u64)> = input
         .vehicles

@@ -30,6 +30,8 @@ pub struct RequestLimits {
     pub max_request_rows: u64,
     /// Largest response body a request may ask for ([`ValidRequest::estimated_response_bytes`]).
     pub max_response_bytes: u64,
+    /// Most candidate plans of the ego per request.
+    pub max_plans: usize,
 }
 
 impl Default for RequestLimits {
@@ -41,9 +43,13 @@ impl Default for RequestLimits {
             max_horizon: DEFAULT_MAX_HORIZON_S,
             max_request_rows: DEFAULT_MAX_REQUEST_ROWS,
             max_response_bytes: DEFAULT_MAX_RESPONSE_BYTES,
+            max_plans: DEFAULT_MAX_PLANS,
         }
     }
 }
+
+/// Default of [`RequestLimits::max_plans`]: a planner's candidate set of one cycle.
+pub const DEFAULT_MAX_PLANS: usize = 8;
 
 /// Default of [`RequestLimits::max_request_rows`]: 32 targets x 256 samples x 4 s with the
 /// default redraw bounds fit (43 M); 32 x 1,024 x 8 s do not (346 M). Actual cost is a small
@@ -126,6 +132,12 @@ pub struct PredictRequest {
     /// Response shaping.
     #[serde(default)]
     pub output: OutputOptions,
+    /// The autonomous car and its candidate plans: one more prediction set per plan.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ego: Option<crate::ego_plan::EgoInput>,
+    /// Per-target what-if options (the paper's Section IV-C tests).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub what_if: Vec<crate::what_if::WhatIfInput>,
 }
 
 fn default_samples() -> usize {
@@ -152,6 +164,10 @@ pub struct ValidRequest {
     pub sampler: SamplerOptions,
     /// Output options.
     pub output: OutputOptions,
+    /// The ego and its plans, when given.
+    pub ego: Option<crate::ego_plan::EgoPlans>,
+    /// What-if options per target, in target order; a target past its end has none.
+    pub what_if: Vec<crate::what_if::WhatIf>,
 }
 
 impl PredictRequest {
@@ -170,6 +186,12 @@ impl PredictRequest {
                     },
                     strip_position(&inner.to_string()),
                 ),
+                _ if path != "." && non_finite_at(body, inner.line(), inner.column()) => {
+                    Error::field(
+                        path,
+                        "must be a finite number (NaN and Infinity are not JSON numbers)",
+                    )
+                }
                 _ => Error::MalformedJson {
                     line: inner.line(),
                     column: inner.column(),
@@ -184,35 +206,50 @@ impl PredictRequest {
     /// the whole request may cost.
     pub fn validate(self, limits: &RequestLimits) -> Result<ValidRequest> {
         let scene = Scene::validate(self.scene, &limits.scene)?;
-        let targets = check_targets(&scene, self.targets, limits)?;
+        let ego_id = self.ego.as_ref().map(|e| e.id);
+        let targets = check_targets(&scene, self.targets, ego_id, limits)?;
         check_sizes(self.samples, self.horizon, limits)?;
         self.sampler.check()?;
         self.output.check()?;
+        let horizon_steps = (self.horizon * crate::sampler::SAMPLING_RATE_HZ).round() as usize;
+        let ego = self
+            .ego
+            .map(|e| e.validate(&scene, horizon_steps, limits.max_plans, limits.max_horizon))
+            .transpose()?;
+        let what_if = crate::what_if::validate(&scene, &targets, self.what_if, &self.sampler)?;
         let valid = ValidRequest {
             scene,
             targets,
             samples: self.samples,
-            horizon_steps: (self.horizon * crate::sampler::SAMPLING_RATE_HZ).round() as usize,
+            horizon_steps,
             seed: self
                 .seed
                 .unwrap_or_else(|| rand::random::<u64>() & MAX_SERVER_SEED),
             sampler: self.sampler,
             output: self.output,
+            ego,
+            what_if,
         };
         valid.check_cost(limits)?;
         Ok(valid)
     }
 }
 
-/// The targets: every vehicle when none are named; else each named once, present in the
-/// scene, and no more than the limit.
+/// The targets: every vehicle but the ego when none are named; else each named once, present
+/// in the scene, not the ego (which follows its plans), and no more than the limit.
 fn check_targets(
     scene: &Scene,
     targets: Option<Vec<u64>>,
+    ego: Option<u64>,
     limits: &RequestLimits,
 ) -> Result<Vec<u64>> {
     let targets = match targets {
-        None => scene.vehicles.iter().map(|v| v.id).collect::<Vec<_>>(),
+        None => scene
+            .vehicles
+            .iter()
+            .map(|v| v.id)
+            .filter(|&id| Some(id) != ego)
+            .collect::<Vec<_>>(),
         Some(t) => {
             if t.is_empty() {
                 return Err(Error::field(
@@ -226,6 +263,14 @@ fn check_targets(
                     return Err(Error::field(
                         format!("targets[{i}]"),
                         format!("no vehicle with id {id} in the scene"),
+                    ));
+                }
+                if Some(*id) == ego {
+                    return Err(Error::field(
+                        format!("targets[{i}]"),
+                        format!(
+                            "vehicle {id} is the ego (ego.id): it follows its plans and is not predicted"
+                        ),
                     ));
                 }
                 if !seen.insert(*id) {
@@ -360,7 +405,7 @@ impl ValidRequest {
             return Err(Error::limit(
                 "samples",
                 format!(
-                    "this request may cost up to {rows} decoder rows (targets x samples x horizon steps x 2 x (1 + sampler.max_sample_redraws) x (1 + sampler.max_step_redraws)), over the limit of {}: ask for fewer samples, targets or seconds of horizon, or lower the redraw bounds",
+                    "this request may cost up to {rows} decoder rows (targets x samples x horizon steps x (1 + plans) x 2 x (1 + sampler.max_sample_redraws) x (1 + sampler.max_step_redraws)), over the limit of {}: ask for fewer samples, targets, plans or seconds of horizon, or lower the redraw bounds",
                     limits.max_request_rows
                 ),
             ));
@@ -382,7 +427,16 @@ impl ValidRequest {
     /// Decoder rows without any redraw: one per sample and step (a pass after its insertion
     /// costs two). What the workers really do, give or take the redraws.
     pub fn nominal_rows(&self) -> u64 {
-        self.targets.len() as u64 * self.samples as u64 * self.horizon_steps as u64
+        self.targets.len() as u64
+            * self.samples as u64
+            * self.horizon_steps as u64
+            * self.prediction_sets()
+    }
+
+    /// Prediction sets the response carries: the one without a plan, then one per plan (each
+    /// at most as costly as the first: only the areas the ego takes part in are sampled again).
+    pub fn prediction_sets(&self) -> u64 {
+        1 + self.ego.as_ref().map_or(0, |e| e.plans.len() as u64)
     }
 
     /// An upper bound on the decoder rows this request can cost: every row of every step
@@ -412,8 +466,44 @@ impl ValidRequest {
         // Reference, TTLC and destination mixtures, the 2-D GMM, redraw counters.
         let per_area = 1500 + if o.summaries { steps * 7 * 13 } else { 0 };
         let per_target = 300 + crate::areas::N_AREAS as u64 * per_area + returned * per_sample;
-        400 + self.targets.len() as u64 * per_target
+        // A plan's set also carries the ego's track.
+        let per_plan = 100 + steps * 3 * per_number;
+        let sets = self.prediction_sets();
+        400 + sets * self.targets.len() as u64 * per_target + (sets - 1) * per_plan
     }
+}
+
+/// Whether the parser stopped at a non-finite number (`NaN`, `Infinity`, `-Infinity`, which
+/// Python's and JavaScript's encoders write) or one too large for a double (`1e999`): a value
+/// of a field, named with a 422 rather than refused as a malformed body.
+fn non_finite_at(body: &[u8], line: usize, column: usize) -> bool {
+    let Some(start) = body
+        .split(|&b| b == b'\n')
+        .nth(line.saturating_sub(1))
+        .map(|l| l.as_ptr() as usize - body.as_ptr() as usize)
+    else {
+        return false;
+    };
+    let at = start + column.saturating_sub(1);
+    // The parser reports a too-large number at its end, a bad token at its start.
+    let token_start = body[..at.min(body.len())]
+        .iter()
+        .rposition(|b| !(b.is_ascii_alphanumeric() || b"+-.".contains(b)))
+        .map_or(0, |i| i + 1);
+    let token_end = body[token_start..]
+        .iter()
+        .position(|b| !(b.is_ascii_alphanumeric() || b"+-.".contains(b)))
+        .map_or(body.len(), |i| token_start + i);
+    let token = &body[token_start..token_end];
+    let digits = token
+        .first()
+        .is_some_and(|b| b.is_ascii_digit() || *b == b'-');
+    token.starts_with(b"NaN")
+        || token.starts_with(b"Infinity")
+        || token.starts_with(b"-Infinity")
+        || (digits
+            && std::str::from_utf8(token)
+                .is_ok_and(|t| t.parse::<f64>().is_ok_and(|v| v.is_infinite())))
 }
 
 /// serde_json appends " at line L column C" to its messages; the JSON error body carries the
@@ -540,6 +630,14 @@ pub struct AreaPrediction {
     /// Returned samples.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub samples: Option<Vec<Sample>>,
+    /// What a what-if option changed here: "weight", "model" (then `model` is the forced one)
+    /// or "ttlc".
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub overridden: Vec<String>,
+    /// In a plan's prediction set: whether the ego takes part in this area, so that its samples
+    /// follow the plan (otherwise they are the samples without a plan).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub conditioned_on_plan: bool,
 }
 
 /// Everything about one target.
@@ -557,6 +655,37 @@ pub struct TargetPrediction {
     /// the models record no training ranges): trust this prediction less.
     #[serde(default)]
     pub out_of_distribution: Vec<OutOfRange>,
+    /// The state the prediction starts from, when the tracker estimated it from a history.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub state: Option<TrackedState>,
+}
+
+/// A vehicle's state as the tracker estimated it from its history.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
+pub struct TrackedState {
+    /// Lateral centre (m).
+    pub x: f64,
+    /// Front position (m).
+    pub y: f64,
+    /// Speed (m/s).
+    pub speed: f64,
+    /// Lateral velocity (m/s).
+    pub lateral_velocity: f64,
+    /// Acceleration (m/s^2).
+    pub acceleration: f64,
+}
+
+/// The predictions given one candidate plan of the ego.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct PlanPrediction {
+    /// The plan's name, if it had one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub name: Option<String>,
+    /// The ego's track over the horizon: the plan, held at its last speed and lateral position
+    /// past its end (the fields `output.fields` asks for).
+    pub ego: Track,
+    /// One entry per target, in request order.
+    pub predictions: Vec<TargetPrediction>,
 }
 
 /// Body of a successful `POST /predict`.
@@ -574,8 +703,11 @@ pub struct PredictResponse {
     pub horizon: f64,
     /// Samples per target.
     pub samples: usize,
-    /// One entry per target, in request order.
+    /// One entry per target, in request order: the predictions without a plan.
     pub predictions: Vec<TargetPrediction>,
+    /// With `ego` in the request: one prediction set per plan, in plan order.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub plans: Vec<PlanPrediction>,
     /// Redraws over the whole request.
     pub redraws: RedrawCounts,
     /// Time spent computing (ms), excluding JSON encoding.

@@ -401,6 +401,7 @@ mod tests {
             length: 4.5,
             width: 1.8,
             lane,
+            tracked: false,
         }
     }
 

@@ -9,6 +9,11 @@
 //! within the step).
 
 use crate::features::{ActionKind, JointState, VehicleState};
+
+/// Data sampling rate f_s of NGSIM and of every model here (Hz).
+pub const SAMPLING_RATE_HZ: f64 = 10.0;
+/// Step length (s).
+pub const DT: f64 = 1.0 / SAMPLING_RATE_HZ;
 use serde::{Deserialize, Serialize};
 
 /// Moves one vehicle by its lateral move `lat` and speed change `dv`.
@@ -123,23 +128,32 @@ impl Limits {
         dt: f64,
         fp: &Footprints,
     ) -> Result<JointState, Infeasible> {
-        let next = step(s, a, kind, dt);
-        for (now, then, dv, lat) in [
-            (&s.pred, &next.pred, a[1] as f64, a[0] as f64),
-            (&s.reference, &next.reference, a[3] as f64, a[2] as f64),
-        ] {
-            let acc = dv / dt;
-            if acc.is_nan() || acc > self.max_accel || acc < -self.max_decel {
-                return Err(Infeasible::Acceleration);
-            }
-            if lat.is_nan() || then.vx.abs() > self.max_lateral_speed {
-                return Err(Infeasible::LateralSpeed);
-            }
-            if kind == ActionKind::LateralVelocityChange
-                && ((then.vx - now.vx) / dt).abs() > self.max_lateral_accel
-            {
-                return Err(Infeasible::LateralSpeed);
-            }
+        self.check_with(s, a, kind, dt, fp, None)
+    }
+
+    /// [`Limits::check`], with the reference's next state fixed when `reference` is given (the
+    /// ego following its plan): then only P's part of the action is read and checked.
+    pub fn check_with(
+        &self,
+        s: &JointState,
+        a: &[f32; 4],
+        kind: ActionKind,
+        dt: f64,
+        fp: &Footprints,
+        reference: Option<&VehicleState>,
+    ) -> Result<JointState, Infeasible> {
+        let mut next = step(s, a, kind, dt);
+        self.check_vehicle(&s.pred, &next.pred, a[1] as f64, a[0] as f64, kind, dt)?;
+        match reference {
+            Some(r) => next.reference = *r,
+            None => self.check_vehicle(
+                &s.reference,
+                &next.reference,
+                a[3] as f64,
+                a[2] as f64,
+                kind,
+                dt,
+            )?,
         }
         if next.pred.v < 0.0 || next.reference.v < 0.0 {
             return Err(Infeasible::NegativeSpeed);
@@ -148,6 +162,31 @@ impl Limits {
             return Err(Infeasible::Overlap);
         }
         Ok(next)
+    }
+
+    /// One vehicle's move from `now` to `then` by speed change `dv` and lateral move `lat`.
+    fn check_vehicle(
+        &self,
+        now: &VehicleState,
+        then: &VehicleState,
+        dv: f64,
+        lat: f64,
+        kind: ActionKind,
+        dt: f64,
+    ) -> Result<(), Infeasible> {
+        let acc = dv / dt;
+        if acc.is_nan() || acc > self.max_accel || acc < -self.max_decel {
+            return Err(Infeasible::Acceleration);
+        }
+        if lat.is_nan() || then.vx.abs() > self.max_lateral_speed {
+            return Err(Infeasible::LateralSpeed);
+        }
+        if kind == ActionKind::LateralVelocityChange
+            && ((then.vx - now.vx) / dt).abs() > self.max_lateral_accel
+        {
+            return Err(Infeasible::LateralSpeed);
+        }
+        Ok(())
     }
 
     /// Clamps a road-frame action into the kinematic limits (used once redraws are exhausted);
@@ -287,6 +326,36 @@ mod tests {
             (c[0] - 0.1).abs() < 1e-6 && (c[2] + 0.4).abs() < 1e-6,
             "{c:?}"
         );
+    }
+
+    #[test]
+    fn a_fixed_reference_is_placed_not_checked() {
+        let l = Limits::default();
+        // The reference's own action (-9 m/s^2) is ignored; its next state is the one given.
+        let fixed = VehicleState {
+            x: 1.75,
+            y: 81.0,
+            v: 10.0,
+            vx: 0.0,
+        };
+        let next = l
+            .check_with(&s0(), &[0.0, 0.1, 0.0, -0.9], D, 0.1, &FP, Some(&fixed))
+            .unwrap();
+        assert_eq!(next.reference, fixed);
+        assert_eq!(next.pred, step(&s0(), &[0.0, 0.1, 0.0, 0.0], D, 0.1).pred);
+        // P's part is still checked, and so is the overlap with the placed reference.
+        let err =
+            |a: [f32; 4], r: &VehicleState| l.check_with(&s0(), &a, D, 0.1, &FP, Some(r)).err();
+        assert_eq!(
+            err([0.0, 0.5, 0.0, 0.0], &fixed),
+            Some(Infeasible::Acceleration)
+        );
+        let on_p = VehicleState {
+            x: 5.25,
+            y: 101.0,
+            ..fixed
+        };
+        assert_eq!(err([0.0; 4], &on_p), Some(Infeasible::Overlap));
     }
 
     #[test]

@@ -15,6 +15,8 @@ pub mod api;
 pub mod areas;
 pub mod cancel;
 pub mod cvae;
+pub mod ego_plan;
+pub mod ekf;
 pub mod error;
 pub mod features;
 pub mod gmm;
@@ -28,5 +30,6 @@ pub mod sampler;
 pub mod scene;
 pub mod simp;
 pub mod simp_calibration;
+pub mod what_if;
 
 pub use error::{Error, Result};

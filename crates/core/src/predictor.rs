@@ -2,8 +2,8 @@
 //! CVAE decoders -> response. The server and the `predict` CLI both call [`Predictor::predict`].
 
 use crate::api::{
-    AreaPrediction, Distribution1, Field, OutputOptions, PredictResponse, Reference, Sample,
-    TargetPrediction, Track, ValidRequest,
+    AreaPrediction, Distribution1, Field, OutputOptions, PlanPrediction, PredictResponse,
+    Reference, Sample, TargetPrediction, Track, TrackedState, ValidRequest,
 };
 use crate::areas::{self, Agent, InsertionArea, MotionModel, N_AREAS, Neighbours};
 use crate::cancel::Cancel;
@@ -13,6 +13,7 @@ use crate::models::ModelSet;
 use crate::out_of_distribution::OutOfRange;
 use crate::sampler::{self, AreaSamples, AreaTask, DT, Redraws, StepSummary, Trajectory};
 use crate::simp::SimpOutput;
+use crate::what_if::WhatIf;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
@@ -40,15 +41,36 @@ pub struct Predictor {
     pool: rayon::ThreadPool,
 }
 
-/// A target's areas and SIMP output, before sampling.
+/// A target's areas and SIMP output, before sampling: shared by every prediction set.
 struct TargetPlan {
     id: u64,
     lane: u32,
     pred: Agent,
+    /// The areas as sampled (a forced model's observed vehicles are its own).
     areas: [InsertionArea; N_AREAS],
+    /// The motion model of each area: its own, or the one a what-if forces.
+    models: [MotionModel; N_AREAS],
     simp: SimpOutput,
+    /// The weights sampled by: SIMP's, or a what-if's.
+    weights: [f64; N_AREAS],
     n: Vec<usize>,
+    what_if: WhatIf,
+    /// Whether the ego takes part in each area (reference or observed vehicle).
+    ego_in: [bool; N_AREAS],
+    state: Option<TrackedState>,
 }
+
+/// The options of a target without what-ifs.
+const NO_WHAT_IF: WhatIf = WhatIf {
+    weights: None,
+    only: None,
+    model: [None; N_AREAS],
+    ttlc: [None; N_AREAS],
+};
+
+/// One sampling task: (prediction set, target, area). Set 0 is the prediction without a plan,
+/// set k the one given plan k - 1.
+type Task = (usize, usize, usize);
 
 impl Predictor {
     /// A predictor over `models` with `workers` sampling threads.
@@ -74,13 +96,14 @@ impl Predictor {
     /// [`Predictor::predict`] that stops with `Error::Cancelled` soon after `cancel` is raised:
     /// no worker starts a job, and running jobs stop at their next roll-out step.
     ///
-    /// Four phases: `plan` (areas, features, one SIMP call, samples per area), `pack` and
-    /// `schedule` (groups sharing decoder calls, longest first), the workers' `run`, and
+    /// Four phases: `plan` (areas, features, one SIMP call, samples per area, shared by every
+    /// prediction set), `pack` and `schedule` (groups sharing decoder calls, longest first; a
+    /// plan's set samples only the areas the ego takes part in), the workers' `run`, and
     /// `assemble` (the response).
     pub fn predict_until(&self, req: &ValidRequest, cancel: &Cancel) -> Result<PredictResponse> {
         let started = Instant::now();
         let (plans, flagged) = self.plan(req)?;
-        let groups = pack(&plans);
+        let groups = pack(&plans, req.prediction_sets() as usize);
         let jobs = schedule(&plans, &groups, req.horizon_steps);
         let (sampled, described) = self.run(req, &plans, &groups, &jobs, cancel)?;
         let mut response = assemble(req, &plans, sampled, described, flagged);
@@ -111,18 +134,40 @@ impl Predictor {
             Some(r) => feats.iter().map(|x| r.flag(x)).collect(),
             None => vec![vec![]; feats.len()],
         };
+        let ego = req.ego.as_ref().map(|e| e.id);
         let plans = prepared
             .into_iter()
             .zip(outs)
-            .map(|((p, areas), simp)| {
-                let n = sampler::allocate(&simp.weights, req.samples, req.sampler.min_weight);
+            .enumerate()
+            .map(|(t, ((p, areas), simp))| {
+                let what_if = req.what_if.get(t).unwrap_or(&NO_WHAT_IF);
+                let weights = what_if.weights(&simp.weights);
+                let n = sampler::allocate(&weights, req.samples, req.sampler.min_weight);
+                let forced: [(InsertionArea, MotionModel); N_AREAS] =
+                    std::array::from_fn(|a| what_if.area(&areas, a));
+                let is_ego = |a: &Option<Agent>| ego.is_some() && a.and_then(|a| a.id) == ego;
+                let ego_in = std::array::from_fn(|a| {
+                    let area = &forced[a].0;
+                    area.exists && (is_ego(&area.reference) || area.observed.iter().any(is_ego))
+                });
                 TargetPlan {
                     id: p.id,
                     lane: p.lane,
                     pred: Agent::of(p),
-                    areas,
+                    models: forced.each_ref().map(|f| f.1),
+                    areas: forced.map(|f| f.0),
                     simp,
+                    weights,
                     n,
+                    what_if: what_if.clone(),
+                    ego_in,
+                    state: p.tracked.then_some(TrackedState {
+                        x: p.x,
+                        y: p.y,
+                        speed: p.speed,
+                        lateral_velocity: p.lateral_velocity,
+                        acceleration: p.acceleration,
+                    }),
                 }
             })
             .collect();
@@ -139,8 +184,7 @@ impl Predictor {
         cancel: &Cancel,
     ) -> Result<(Sampled, Vec<Vec<AreaPrediction>>)> {
         let next = AtomicUsize::new(0);
-        let group_out: Vec<Mutex<Option<Result<Vec<SampledArea>>>>> =
-            groups.iter().map(|_| Mutex::new(None)).collect();
+        let group_out: GroupSlots = groups.iter().map(|_| Mutex::new(None)).collect();
         let described: Vec<Mutex<Option<Vec<AreaPrediction>>>> =
             plans.iter().map(|_| Mutex::new(None)).collect();
         let drain = || {
@@ -173,7 +217,13 @@ impl Predictor {
             }
         });
         cancel.check()?;
-        collect(plans, groups, group_out, described)
+        collect(
+            plans,
+            req.prediction_sets() as usize,
+            groups,
+            group_out,
+            described,
+        )
     }
 
     /// Samples one group of (target, area) tasks with `sampler::sample_group`; the response
@@ -183,17 +233,17 @@ impl Predictor {
         &self,
         req: &ValidRequest,
         plans: &[TargetPlan],
-        group: &[(usize, usize)],
+        group: &[Task],
         cancel: &Cancel,
     ) -> Result<Vec<SampledArea>> {
-        let (t0, a0) = group[0];
+        let (_, t0, a0) = group[0];
         let decoders = sampler::Decoders {
-            area: self.models.decoder(plans[t0].areas[a0].area.model())?,
+            area: self.models.decoder(plans[t0].models[a0])?,
             keep: self.models.decoder(MotionModel::Keep)?,
         };
         let group_tasks: Vec<AreaTask> = group
             .iter()
-            .map(|&(t, a)| {
+            .map(|&(set, t, a)| {
                 let plan = &plans[t];
                 AreaTask {
                     area: &plan.areas[a],
@@ -201,7 +251,14 @@ impl Predictor {
                     pred: plan.pred,
                     n: plan.n[a],
                     horizon_steps: req.horizon_steps,
+                    // Every set draws from the same stream: a plan's samples do not depend on
+                    // the other plans, and plans are compared on common random numbers.
                     seed: sampler::task_seed(req.seed, t, a),
+                    ego: set
+                        .checked_sub(1)
+                        .and_then(|k| req.ego.as_ref().map(|e| &e.plans[k].path)),
+                    fixed_ttlc: plan.what_if.ttlc[a],
+                    final_check: plan.models[a] == plan.areas[a].area.model(),
                 }
             })
             .collect();
@@ -214,23 +271,31 @@ impl Predictor {
     }
 }
 
-/// The workers' results in request order: per target and area its samples, per target its
+/// Each group's result slot, filled by the worker that ran it.
+type GroupSlots = Vec<Mutex<Option<Result<Vec<SampledArea>>>>>;
+
+/// The workers' results in request order: per set, target and area its samples, per target its
 /// areas' descriptions; an empty slot means a worker stopped.
 fn collect(
     plans: &[TargetPlan],
+    sets: usize,
     groups: &[Group],
-    group_out: Vec<Mutex<Option<Result<Vec<SampledArea>>>>>,
+    group_out: GroupSlots,
     described: Vec<Mutex<Option<Vec<AreaPrediction>>>>,
 ) -> Result<(Sampled, Vec<Vec<AreaPrediction>>)> {
     let stopped = || Error::Inference("a sampling worker stopped".into());
-    let mut sampled: Sampled = plans
-        .iter()
-        .map(|_| (0..N_AREAS).map(|_| None).collect())
+    let mut sampled: Sampled = (0..sets)
+        .map(|_| {
+            plans
+                .iter()
+                .map(|_| (0..N_AREAS).map(|_| None).collect())
+                .collect()
+        })
         .collect();
     for (group, slot) in groups.iter().zip(group_out) {
         let r = slot.into_inner().ok().flatten().ok_or_else(stopped)?;
-        for (&(t, a), s) in group.iter().zip(r?) {
-            sampled[t][a] = Some(s);
+        for (&(set, t, a), s) in group.iter().zip(r?) {
+            sampled[set][t][a] = Some(s);
         }
     }
     let described = described
@@ -240,33 +305,34 @@ fn collect(
     Ok((sampled, described))
 }
 
-/// (target, area) tasks whose samples share every decoder call.
-type Group = Vec<(usize, usize)>;
+/// Tasks whose samples share every decoder call.
+type Group = Vec<Task>;
 
-/// Per target and area, what its group produced (`None`: no samples).
-type Sampled = Vec<Vec<Option<SampledArea>>>;
+/// Per set, target and area, what its group produced (`None`: no samples).
+type Sampled = Vec<Vec<Vec<Option<SampledArea>>>>;
 
-/// One task per (target, area) with samples, packed into groups of one motion model and at most
-/// `GROUP_ROWS` samples. The packing depends only on the request, never on the worker count, so
-/// neither do the results.
-fn pack(plans: &[TargetPlan]) -> Vec<Group> {
-    let mut tasks: Vec<(usize, usize)> = plans
-        .iter()
-        .enumerate()
-        .flat_map(|(t, plan)| {
-            (0..N_AREAS)
-                .filter(move |&a| plan.n[a] > 0)
-                .map(move |a| (t, a))
+/// One task per (target, area) with samples in set 0, and per plan one for each of those the
+/// ego takes part in; packed into groups of one motion model and at most `GROUP_ROWS` samples.
+/// The packing depends only on the request, never on the worker count, so neither do the
+/// results.
+fn pack(plans: &[TargetPlan], sets: usize) -> Vec<Group> {
+    let mut tasks: Vec<Task> = (0..sets)
+        .flat_map(|set| {
+            plans.iter().enumerate().flat_map(move |(t, plan)| {
+                (0..N_AREAS)
+                    .filter(move |&a| plan.n[a] > 0 && (set == 0 || plan.ego_in[a]))
+                    .map(move |a| (set, t, a))
+            })
         })
         .collect();
-    tasks.sort_by_key(|&(t, a)| (plans[t].areas[a].area.model(), t, a));
+    tasks.sort_by_key(|&(set, t, a)| (plans[t].models[a], set, t, a));
     let mut groups: Vec<Group> = Vec::new();
     let mut rows = 0;
-    for &(t, a) in &tasks {
-        let model = plans[t].areas[a].area.model();
+    for &(set, t, a) in &tasks {
+        let model = plans[t].models[a];
         let fits = groups.last().is_some_and(|g| {
-            let (t0, a0) = g[0];
-            plans[t0].areas[a0].area.model() == model && rows + plans[t].n[a] <= GROUP_ROWS
+            let (_, t0, a0) = g[0];
+            plans[t0].models[a0] == model && rows + plans[t].n[a] <= GROUP_ROWS
         });
         if !fits {
             groups.push(Vec::new());
@@ -274,7 +340,7 @@ fn pack(plans: &[TargetPlan]) -> Vec<Group> {
         }
         rows += plans[t].n[a];
         if let Some(g) = groups.last_mut() {
-            g.push((t, a));
+            g.push((set, t, a));
         }
     }
     groups
@@ -300,38 +366,41 @@ fn schedule(plans: &[TargetPlan], groups: &[Group], horizon_steps: usize) -> Vec
 }
 
 /// The response from the plans, the samples and the descriptions (model version and compute
-/// time are the caller's).
+/// time are the caller's): set 0 as `predictions`, then one entry of `plans` per plan, whose
+/// areas without the ego carry set 0's samples.
 fn assemble(
     req: &ValidRequest,
     plans: &[TargetPlan],
-    sampled: Sampled,
+    mut sampled: Sampled,
     described: Vec<Vec<AreaPrediction>>,
     flagged: Vec<Vec<OutOfRange>>,
 ) -> PredictResponse {
-    let mut predictions = Vec::with_capacity(plans.len());
     let mut total = Redraws::default();
-    for (((plan, mut areas), samples), ood) in plans.iter().zip(described).zip(sampled).zip(flagged)
-    {
-        let mut redraws = Redraws::default();
-        for (p, s) in areas.iter_mut().zip(samples) {
-            if !p.exists {
-                continue;
+    let mut plan_sets = Vec::new();
+    if let Some(ego) = &req.ego {
+        let (base, rest) = sampled.split_at_mut(1);
+        for (plan, set) in ego.plans.iter().zip(rest.iter_mut()) {
+            for (t, target) in set.iter_mut().enumerate() {
+                for a in (0..N_AREAS).filter(|&a| !plans[t].ego_in[a]) {
+                    target[a] = base[0][t][a].clone();
+                }
             }
-            // An existing area without samples reports empty ones.
-            let s = s.unwrap_or_else(|| sampled_area(None, &req.output));
-            redraws.add(&s.redraws);
-            p.redraws = Some(s.redraws);
-            p.summary = s.summary;
-            p.samples = s.samples;
+            let predictions =
+                target_predictions(req, plans, &described, std::mem::take(set), &flagged, true);
+            plan_sets.push(PlanPrediction {
+                name: plan.name.clone(),
+                ego: track(&plan.path.points(), &req.output),
+                predictions,
+            });
         }
-        total.add(&redraws);
-        predictions.push(TargetPrediction {
-            id: plan.id,
-            lane: plan.lane,
-            areas,
-            redraws,
-            out_of_distribution: ood,
-        });
+    }
+    let base = sampled.swap_remove(0);
+    let predictions = target_predictions(req, plans, &described, base, &flagged, false);
+    for p in predictions
+        .iter()
+        .chain(plan_sets.iter().flat_map(|s| &s.predictions))
+    {
+        total.add(&p.redraws);
     }
     PredictResponse {
         model_version: String::new(),
@@ -341,16 +410,55 @@ fn assemble(
         horizon: req.horizon_steps as f64 * DT,
         samples: req.samples,
         predictions,
+        plans: plan_sets,
         redraws: total,
         compute_ms: 0.0,
     }
+}
+
+/// One prediction set's targets from its samples; `with_plan` marks the areas whose samples
+/// follow the plan.
+fn target_predictions(
+    req: &ValidRequest,
+    plans: &[TargetPlan],
+    described: &[Vec<AreaPrediction>],
+    sampled: Vec<Vec<Option<SampledArea>>>,
+    flagged: &[Vec<OutOfRange>],
+    with_plan: bool,
+) -> Vec<TargetPrediction> {
+    let mut predictions = Vec::with_capacity(plans.len());
+    for (((plan, areas), samples), ood) in plans.iter().zip(described).zip(sampled).zip(flagged) {
+        let mut areas = areas.clone();
+        let mut redraws = Redraws::default();
+        for (a, (p, s)) in areas.iter_mut().zip(samples).enumerate() {
+            if !p.exists {
+                continue;
+            }
+            // An existing area without samples reports empty ones.
+            let s = s.unwrap_or_else(|| sampled_area(None, &req.output));
+            redraws.add(&s.redraws);
+            p.redraws = Some(s.redraws);
+            p.summary = s.summary;
+            p.samples = s.samples;
+            p.conditioned_on_plan = with_plan && plan.ego_in[a];
+        }
+        predictions.push(TargetPrediction {
+            id: plan.id,
+            lane: plan.lane,
+            areas,
+            redraws,
+            out_of_distribution: ood.clone(),
+            state: plan.state,
+        });
+    }
+    predictions
 }
 
 /// Decoder rows a group is expected to cost.
 fn group_cost(plans: &[TargetPlan], group: &Group, horizon_steps: usize) -> f64 {
     group
         .iter()
-        .map(|&(t, a)| expected_rows(&plans[t], a, horizon_steps))
+        .map(|&(_, t, a)| expected_rows(&plans[t], a, horizon_steps))
         .sum()
 }
 
@@ -358,7 +466,7 @@ fn group_cost(plans: &[TargetPlan], group: &Group, horizon_steps: usize) -> f64 
 /// with two rows per step after its insertion (at the mean TTLC).
 fn expected_rows(plan: &TargetPlan, a: usize, horizon_steps: usize) -> f64 {
     let h = horizon_steps as f64;
-    let after_pass = match plan.areas[a].area.model() {
+    let after_pass = match plan.models[a] {
         MotionModel::Pass | MotionModel::PassNoTime => {
             h - (plan.simp.gmms[a].marginal_t().mean() / DT).clamp(0.0, h)
         }
@@ -377,6 +485,7 @@ enum Job {
 }
 
 /// The parts of an area's response made of its samples.
+#[derive(Clone)]
 struct SampledArea {
     redraws: Redraws,
     summary: Option<StepSummary>,
@@ -407,10 +516,10 @@ fn describe_area(plan: &TargetPlan, a: usize) -> AreaPrediction {
     let mut p = AreaPrediction {
         area: area.area.number(),
         name: area.area.name().to_string(),
-        model: area.area.model().name().to_string(),
+        model: plan.models[a].name().to_string(),
         exists: area.exists,
         reason: area.reason.map(str::to_string),
-        weight: plan.simp.weights[a],
+        weight: plan.weights[a],
         n_samples: plan.n[a],
         reference: None,
         ttlc: None,
@@ -419,6 +528,12 @@ fn describe_area(plan: &TargetPlan, a: usize) -> AreaPrediction {
         redraws: None,
         summary: None,
         samples: None,
+        overridden: if area.exists {
+            plan.what_if.overridden(a)
+        } else {
+            vec![]
+        },
+        conditioned_on_plan: false,
     };
     if !area.exists {
         return p;
@@ -528,12 +643,12 @@ mod tests {
         let p = predictor();
         let req = request(128);
         let (plans, _) = p.plan(&req).unwrap();
-        let groups = pack(&plans);
+        let groups = pack(&plans, 1);
         let mut seen = BTreeSet::new();
         for g in &groups {
-            let model = |&(t, a): &(usize, usize)| plans[t].areas[a].area.model();
+            let model = |&(_, t, a): &Task| plans[t].models[a];
             assert!(g.iter().all(|x| model(x) == model(&g[0])));
-            let rows: usize = g.iter().map(|&(t, a)| plans[t].n[a]).sum();
+            let rows: usize = g.iter().map(|&(_, t, a)| plans[t].n[a]).sum();
             // A single task larger than a group is a group of its own.
             assert!(
                 rows <= GROUP_ROWS || g.len() == 1,
@@ -550,7 +665,7 @@ mod tests {
             .flat_map(|(t, pl)| {
                 (0..N_AREAS)
                     .filter(move |&a| pl.n[a] > 0)
-                    .map(move |a| (t, a))
+                    .map(move |a| (0, t, a))
             })
             .collect();
         assert_eq!(seen, want);
@@ -563,7 +678,7 @@ mod tests {
         let p = predictor();
         let req = request(64);
         let (plans, _) = p.plan(&req).unwrap();
-        let groups = pack(&plans);
+        let groups = pack(&plans, 1);
         let jobs = schedule(&plans, &groups, req.horizon_steps);
         assert_eq!(jobs.len(), groups.len() + plans.len());
         let cost = |g: usize| group_cost(&plans, &groups[g], req.horizon_steps);

@@ -17,6 +17,7 @@
 use crate::areas::{Agent, InsertionArea, LaneGeometry, MotionModel, NEIGHBOUR_RANGE_M};
 use crate::cancel::Cancel;
 use crate::cvae::{Decoder, DecoderSession};
+use crate::ego_plan::EgoPath;
 use crate::error::Result;
 use crate::features::{
     self, ActionKind, JointState, N_ACTION, Observed, StateLayout, VehicleState,
@@ -64,10 +65,7 @@ impl Default for SamplerOptions {
     }
 }
 
-/// Data sampling rate f_s of NGSIM and of every model here (Hz).
-pub const SAMPLING_RATE_HZ: f64 = 10.0;
-/// Step length (s).
-pub const DT: f64 = 1.0 / SAMPLING_RATE_HZ;
+pub use crate::kinematics::{DT, SAMPLING_RATE_HZ};
 
 /// Counters of every bounded redo, per area.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -216,6 +214,14 @@ pub struct AreaTask<'a> {
     pub horizon_steps: usize,
     /// Stream seed ([`task_seed`]).
     pub seed: u64,
+    /// The ego's planned path, when the ego takes part in this area (as its reference, an
+    /// observed vehicle, or the leader after a pass): the ego then follows it.
+    pub ego: Option<&'a EgoPath>,
+    /// T for every sample instead of a draw (a what-if).
+    pub fixed_ttlc: Option<f64>,
+    /// Whether the final-state check applies; off when a what-if forces the motion model, since
+    /// SIMP's destination distribution describes the area's own model.
+    pub final_check: bool,
 }
 
 /// Which motion a sample is in.
@@ -273,6 +279,8 @@ struct Rollout {
     r: VehicleState,
     /// P's new leader after a pass.
     l: VehicleState,
+    /// Whether that leader is the ego, following its plan.
+    leader_is_ego: bool,
     inserted: Option<usize>,
     failure: Option<Failure>,
     /// Stopped early to be drawn again.
@@ -314,6 +322,10 @@ struct TaskRun<'t, 'a> {
     reference: Agent,
     /// P's leader after a pass: the reference's leader (None: a virtual one).
     new_leader: Option<Agent>,
+    /// Whether the reference is the ego, following its plan.
+    ego_ref: bool,
+    /// Whether each observed vehicle is the ego.
+    ego_obs: [bool; 2],
     /// Footprints of P, the reference and the new leader.
     fp_pred: (f64, f64),
     fp_ref: (f64, f64),
@@ -333,6 +345,9 @@ impl TaskRun<'_, '_> {
     fn draw_ttlc(&mut self, keep: bool, horizon: f64, opts: &SamplerOptions) -> f64 {
         if keep {
             return horizon;
+        }
+        if let Some(t) = self.task.fixed_ttlc {
+            return t;
         }
         for _ in 0..=opts.max_ttlc_redraws {
             let t = self.ttlc.sample(&mut self.rng);
@@ -360,10 +375,18 @@ impl TaskRun<'_, '_> {
         Footprints { pred, reference }
     }
 
-    /// P's new leader when a pass inserts at time `t`: the reference's leader at constant
-    /// speed if it is still ahead of P, else a virtual one [`NEIGHBOUR_RANGE_M`] ahead.
-    fn leader_at(&self, p: &VehicleState, t: f64) -> VehicleState {
-        match self.new_leader {
+    /// P's new leader when a pass inserts at step `k`: the reference's leader (at constant
+    /// speed, or on its plan if it is the ego) if it is still ahead of P, else a virtual one
+    /// [`NEIGHBOUR_RANGE_M`] ahead; and whether it is the ego.
+    fn leader_at(&self, p: &VehicleState, k: usize) -> (VehicleState, bool) {
+        if let Some(path) = self.task.ego.filter(|_| self.ego_obs[1]) {
+            let e = path.at(k);
+            if e.y > p.y {
+                return (e, true);
+            }
+        }
+        let t = k as f64 * DT;
+        let l = match self.new_leader {
             Some(a) if a.y + a.speed * t > p.y => VehicleState {
                 x: a.x,
                 y: a.y + a.speed * t,
@@ -376,6 +399,18 @@ impl TaskRun<'_, '_> {
                 v: p.v,
                 vx: 0.0,
             },
+        };
+        (l, false)
+    }
+
+    /// The next state (at step `k`) of a row's second vehicle when the ego's plan fixes it:
+    /// the reference that is the ego, or the new leader that is.
+    fn fixed_partner(&self, roll: &Rollout, role: Role, k: usize) -> Option<VehicleState> {
+        let path = self.task.ego?;
+        match role {
+            Role::Change | Role::PredBehindReference if self.ego_ref => Some(path.at(k)),
+            Role::PredBehindLeader if roll.leader_is_ego => Some(path.at(k)),
+            _ => None,
         }
     }
 }
@@ -407,11 +442,12 @@ fn charge_call(runs: &mut [TaskRun], tasks: impl Iterator<Item = usize>) {
 }
 
 /// How one step's actions are read and checked: the decoder's layout and action kind under the
-/// request's limits.
+/// request's limits, into step `next_step`.
 struct StepCheck<'a> {
     layout: StateLayout,
     kind: ActionKind,
     opts: &'a SamplerOptions,
+    next_step: usize,
 }
 
 impl StepCheck<'_> {
@@ -425,10 +461,19 @@ impl StepCheck<'_> {
     fn check(&self, row: Row, a: &[f32], runs: &[TaskRun]) -> Option<JointState> {
         let (t, i, role) = row;
         let a = self.action(row, a, runs);
-        let s = runs[t].roll[i].joint(role);
+        let run = &runs[t];
+        let roll = &run.roll[i];
+        let fixed = run.fixed_partner(roll, role, self.next_step);
         self.opts
             .limits
-            .check(&s, &a, self.kind, DT, &runs[t].footprints(role))
+            .check_with(
+                &roll.joint(role),
+                &a,
+                self.kind,
+                DT,
+                &run.footprints(role),
+                fixed.as_ref(),
+            )
             .ok()
     }
 }
@@ -446,17 +491,18 @@ impl Batch {
         decoder: &Decoder,
         session: &mut DecoderSession<'_>,
         runs: &mut [TaskRun],
-        t_now: f64,
+        j: usize,
         opts: &SamplerOptions,
         cancel: &Cancel,
     ) -> Result<()> {
-        self.fill_conditions(decoder, runs, t_now);
+        self.fill_conditions(decoder, runs, j);
         session.decode_into(self.rows.len(), &self.input, &mut self.actions)?;
         charge_call(runs, self.rows.iter().map(|r| r.0));
         let step = StepCheck {
             layout: decoder.layout(),
             kind: decoder.action_kind(),
             opts,
+            next_step: j + 1,
         };
         self.next.clear();
         self.bad.clear();
@@ -472,8 +518,9 @@ impl Batch {
         Ok(())
     }
 
-    /// Writes every row's decoder input: its condition at `t_now`, then a fresh z.
-    fn fill_conditions(&mut self, decoder: &Decoder, runs: &mut [TaskRun], t_now: f64) {
+    /// Writes every row's decoder input: its condition at step `j`, then a fresh z.
+    fn fill_conditions(&mut self, decoder: &Decoder, runs: &mut [TaskRun], j: usize) {
+        let t_now = j as f64 * DT;
         let (model, layout) = (decoder.kind(), decoder.layout());
         let (cl, rl) = (decoder.cond_len(), decoder.row_len());
         self.input.clear();
@@ -483,13 +530,22 @@ impl Batch {
         for (k, &(t, i, role)) in self.rows.iter().enumerate() {
             let run = &mut runs[t];
             if t != last_task {
-                // The other vehicles, propagated at constant speed to this step.
+                // The other vehicles, propagated at constant speed to this step; the ego on its
+                // plan.
                 observed = run.task.area.observed.map(|o| {
                     o.map(|o| Observed {
                         y: o.y + o.speed * t_now,
                         speed: o.speed,
                     })
                 });
+                if let Some(path) = run.task.ego {
+                    for (o, is_ego) in observed.iter_mut().zip(run.ego_obs) {
+                        if is_ego {
+                            let e = path.at(j);
+                            *o = Some(Observed { y: e.y, speed: e.v });
+                        }
+                    }
+                }
                 last_task = t;
             }
             let r = &run.roll[i];
@@ -560,7 +616,10 @@ impl Batch {
             run.redraws.step_clamped += 1;
             let s = run.roll[i].joint(role);
             let clamped = step.opts.limits.clamp(&s, &a, step.kind, DT);
-            let n = kinematics::step(&s, &clamped, step.kind, DT);
+            let mut n = kinematics::step(&s, &clamped, step.kind, DT);
+            if let Some(fixed) = run.fixed_partner(&run.roll[i], role, step.next_step) {
+                n.reference = fixed;
+            }
             if kinematics::overlaps(&n, &run.footprints(role)) {
                 run.roll[i].failure.get_or_insert(Failure::Overlap);
             }
@@ -612,14 +671,13 @@ pub fn sample_group(
         let max_steps = group.start_round(round, opts);
         for j in 0..max_steps {
             cancel.check()?;
-            let t_now = j as f64 * DT;
             group.collect_rows(j);
             if !group.change.rows.is_empty() {
                 group.change.run(
                     decoders.area,
                     &mut area_session,
                     &mut group.runs,
-                    t_now,
+                    j,
                     opts,
                     cancel,
                 )?;
@@ -628,7 +686,7 @@ pub fn sample_group(
                 let session = keep_session.as_mut().unwrap_or(&mut area_session);
                 group
                     .follow
-                    .run(decoders.keep, session, &mut group.runs, t_now, opts, cancel)?;
+                    .run(decoders.keep, session, &mut group.runs, j, opts, cancel)?;
             }
             group.record_step(j, last_round, opts);
         }
@@ -657,9 +715,13 @@ impl<'t, 'a> Group<'t, 'a> {
             .iter()
             .filter_map(|task| {
                 let reference = task.area.reference?;
+                let ego = task.ego.map(|e| e.id);
+                let is_ego = |a: Option<Agent>| ego.is_some() && a.and_then(|a| a.id) == ego;
                 Some(TaskRun {
                     task,
                     reference,
+                    ego_ref: is_ego(Some(reference)),
+                    ego_obs: task.area.observed.map(is_ego),
                     new_leader: task.area.observed[1].filter(|_| !is_keep),
                     fp_pred: footprint(&task.pred),
                     fp_ref: footprint(&reference),
@@ -712,6 +774,7 @@ impl<'t, 'a> Group<'t, 'a> {
                     p: VehicleState::of(&run.task.pred),
                     r: VehicleState::of(&run.reference),
                     l: VehicleState::default(),
+                    leader_is_ego: false,
                     inserted: None,
                     failure: None,
                     stopped: false,
@@ -747,7 +810,10 @@ impl<'t, 'a> Group<'t, 'a> {
                     }
                     Phase::BehindNewLeader => {
                         self.follow.rows.push((t, i, Role::PredBehindLeader));
-                        self.follow.rows.push((t, i, Role::ReferenceBehindPred));
+                        // A reference that is the ego follows its plan, not the keep decoder.
+                        if !run.ego_ref {
+                            self.follow.rows.push((t, i, Role::ReferenceBehindPred));
+                        }
                     }
                 }
             }
@@ -766,17 +832,20 @@ impl<'t, 'a> Group<'t, 'a> {
         }
         let model = self.model;
         let step = j + 1;
-        let t_then = step as f64 * DT;
         for run in self.runs.iter_mut() {
             if j >= run.task.horizon_steps {
                 continue;
             }
             let geometry = run.task.area.geometry();
+            let ego_ref = run.task.ego.filter(|_| run.ego_ref);
             let mut roll = std::mem::take(&mut run.roll);
             for r in roll.iter_mut().filter(|r| !r.stopped) {
+                if let Some(path) = ego_ref {
+                    r.r = path.at(step);
+                }
                 r.pred.push([r.p.x as f32, r.p.y as f32, r.p.v as f32]);
                 r.reference.push([r.r.x as f32, r.r.y as f32, r.r.v as f32]);
-                if r.check_step == Some(step) {
+                if run.task.final_check && r.check_step == Some(step) {
                     let ys = r.p.y - r.r.y;
                     if run.task.gmm.conditional_density_s_given_t(ys, r.ttlc)
                         < opts.final_density_epsilon
@@ -795,7 +864,7 @@ impl<'t, 'a> Group<'t, 'a> {
                             r.phase = Phase::BehindReference;
                         } else {
                             r.phase = Phase::BehindNewLeader;
-                            r.l = run.leader_at(&r.p, t_then);
+                            (r.l, r.leader_is_ego) = run.leader_at(&r.p, step);
                         }
                     }
                 }

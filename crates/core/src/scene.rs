@@ -39,8 +39,9 @@ pub struct VehicleInput {
     pub x: f64,
     /// Longitudinal position of the front centre (m).
     pub y: f64,
-    /// Longitudinal speed (m/s).
-    pub speed: f64,
+    /// Longitudinal speed (m/s); required unless `history` is given.
+    #[serde(default)]
+    pub speed: Option<f64>,
     /// Lateral velocity (m/s, positive to the right).
     #[serde(default)]
     pub lateral_velocity: f64,
@@ -56,7 +57,34 @@ pub struct VehicleInput {
     /// Lane number (1 = leftmost); derived from `x` when absent.
     #[serde(default)]
     pub lane: Option<u32>,
+    /// Positions before the snapshot. When given, the state (position, speed, lateral velocity,
+    /// acceleration) is the causal tracker's estimate at the snapshot, as in the data path
+    /// ([`crate::ekf::current_state`]), and those fields, if given too, are not used.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub history: Option<HistoryInput>,
 }
+
+/// A vehicle's recent track: the positions measured before the snapshot, whose own position
+/// (`x`, `y`) is the last measurement, at t = 0.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HistoryInput {
+    /// Times (s) relative to the snapshot: negative, strictly increasing, from at most
+    /// [`MAX_HISTORY_S`] before it (0.1 s apart in the data the models learnt from; gaps allowed).
+    pub t: Vec<f64>,
+    /// Lateral positions (m), one per time.
+    pub x: Vec<f64>,
+    /// Longitudinal front positions (m), one per time.
+    pub y: Vec<f64>,
+}
+
+/// Most points a history may hold.
+pub const MAX_HISTORY_POINTS: usize = 100;
+/// Longest history (s).
+pub const MAX_HISTORY_S: f64 = 10.0;
+/// Fastest a vehicle may move between two points of a history or a plan (m/s): more is a jump,
+/// not a vehicle.
+pub const MAX_IMPLIED_SPEED: f64 = 90.0;
 
 fn default_length() -> f64 {
     DEFAULT_LENGTH_M
@@ -183,6 +211,8 @@ pub struct Vehicle {
     pub width: f64,
     /// Lane (1-based), always on the road.
     pub lane: u32,
+    /// Whether the state is the tracker's estimate from a history.
+    pub tracked: bool,
 }
 
 /// Default of [`SceneLimits::max_vehicles`].
@@ -248,12 +278,13 @@ impl Scene {
                     id: v.id,
                     x: v.x,
                     y: v.y,
-                    speed: v.speed,
+                    speed: Some(v.speed),
                     lateral_velocity: v.lateral_velocity,
                     acceleration: v.acceleration,
                     length: v.length,
                     width: v.width,
                     lane: Some(v.lane),
+                    history: None,
                 })
                 .collect(),
         }
@@ -322,31 +353,124 @@ impl Scene {
 }
 
 /// Vehicle `i` of a request checked: finite numbers in their ranges, on the road, in a lane
-/// its position allows.
+/// its position allows; its state estimated from its history when it has one.
 fn validate_vehicle(road: &Road, i: usize, v: VehicleInput) -> Result<Vehicle> {
     let f = |name: &str| format!("scene.vehicles[{i}].{name}");
     check_vehicle_numbers(&v, &f)?;
-    let lane = vehicle_lane(road, &v, &f)?;
+    let state = match &v.history {
+        Some(h) => tracked_state(h, &v, &f)?,
+        None => State {
+            x: v.x,
+            y: v.y,
+            speed: v.speed.unwrap_or(0.0),
+            lateral_velocity: v.lateral_velocity,
+            acceleration: v.acceleration,
+        },
+    };
+    let lane = vehicle_lane(road, v.id, state.x, v.lane, &f)?;
     Ok(Vehicle {
         id: v.id,
-        x: v.x,
-        y: v.y,
+        x: state.x,
+        y: state.y,
         // A stopped vehicle's tracker reports small negative speeds; they mean standing still.
-        speed: v.speed.max(0.0),
-        lateral_velocity: v.lateral_velocity,
-        acceleration: v.acceleration,
+        speed: state.speed.max(0.0),
+        lateral_velocity: state.lateral_velocity,
+        acceleration: state.acceleration,
         length: v.length,
         width: v.width,
         lane,
+        tracked: v.history.is_some(),
     })
+}
+
+/// The tracker's estimate of a vehicle's state at the snapshot from its history and its
+/// position (the last measurement).
+type State = crate::ekf::Smoothed;
+
+/// The history checked (lengths, times, no jumps) and filtered up to the snapshot; the
+/// estimate must lie in the ranges a given state must.
+fn tracked_state(h: &HistoryInput, v: &VehicleInput, f: &dyn Fn(&str) -> String) -> Result<State> {
+    let n = h.t.len();
+    if n == 0 || n > MAX_HISTORY_POINTS {
+        return Err(Error::field(
+            f("history.t"),
+            format!("must hold between 1 and {MAX_HISTORY_POINTS} times, got {n}"),
+        ));
+    }
+    for (name, len) in [("x", h.x.len()), ("y", h.y.len())] {
+        if len != n {
+            return Err(Error::field(
+                f(&format!("history.{name}")),
+                format!("must hold one value per time ({n}), got {len}"),
+            ));
+        }
+    }
+    let t: Vec<f64> = h.t.iter().copied().chain([0.0]).collect();
+    let xs: Vec<f64> = h.x.iter().copied().chain([v.x]).collect();
+    let ys: Vec<f64> = h.y.iter().copied().chain([v.y]).collect();
+    for k in 0..n {
+        let at = |name: &str| f(&format!("history.{name}[{k}]"));
+        for (name, val) in [("t", t[k]), ("x", xs[k]), ("y", ys[k])] {
+            if !val.is_finite() {
+                return Err(Error::field(at(name), "must be a finite number"));
+            }
+        }
+        if k == 0 && t[0] < -MAX_HISTORY_S {
+            return Err(Error::field(
+                at("t"),
+                format!("a history reaches back at most {MAX_HISTORY_S} s"),
+            ));
+        }
+        let dt = t[k + 1] - t[k];
+        if dt <= 0.0 {
+            return Err(Error::field(
+                at("t"),
+                "times must increase strictly and stay below 0 (the snapshot's own position is at t = 0)",
+            ));
+        }
+        let dist = (xs[k + 1] - xs[k]).hypot(ys[k + 1] - ys[k]);
+        if dist > MAX_IMPLIED_SPEED * dt {
+            return Err(Error::field(
+                at("y"),
+                format!(
+                    "the vehicle would move {dist:.1} m in {dt:.2} s to its next position (over {MAX_IMPLIED_SPEED} m/s): a jump, not a track"
+                ),
+            ));
+        }
+    }
+    let s = crate::ekf::current_state(&t, &xs, &ys)
+        .ok_or_else(|| Error::field(f("history"), "is empty"))?;
+    let ok = (0.0..=MAX_IMPLIED_SPEED).contains(&s.speed)
+        && s.lateral_velocity.abs() <= 10.0
+        && s.acceleration.abs() <= 20.0;
+    if !ok {
+        return Err(Error::field(
+            f("history"),
+            format!(
+                "the tracked state (speed {:.1} m/s, lateral velocity {:.1} m/s, acceleration {:.1} m/s^2) is outside the ranges a vehicle's state must lie in",
+                s.speed, s.lateral_velocity, s.acceleration
+            ),
+        ));
+    }
+    Ok(s)
 }
 
 /// The vehicle's numbers: finite and within the ranges a tracker can report.
 fn check_vehicle_numbers(v: &VehicleInput, f: &dyn Fn(&str) -> String) -> Result<()> {
+    let speed = match (v.speed, &v.history) {
+        (Some(s), _) => s,
+        (None, Some(_)) => 0.0,
+        (None, None) => {
+            return Err(Error::field(
+                f("speed"),
+                "is required unless the vehicle has a history",
+            ));
+        }
+    };
     for (name, val) in [
         ("x", v.x),
         ("y", v.y),
-        ("speed", v.speed),
+        ("speed", speed),
         ("lateral_velocity", v.lateral_velocity),
         ("acceleration", v.acceleration),
         ("length", v.length),
@@ -359,7 +483,7 @@ fn check_vehicle_numbers(v: &VehicleInput, f: &dyn Fn(&str) -> String) -> Result
     if v.y.abs() > 1.0e6 {
         return Err(Error::field(f("y"), "must lie within 1e6 m of the origin"));
     }
-    if !(-TRACKER_NOISE_SPEED..=90.0).contains(&v.speed) {
+    if !(-TRACKER_NOISE_SPEED..=90.0).contains(&speed) {
         return Err(Error::field(
             f("speed"),
             format!("must be between -{TRACKER_NOISE_SPEED} (taken as 0) and 90 m/s"),
@@ -386,21 +510,27 @@ fn check_vehicle_numbers(v: &VehicleInput, f: &dyn Fn(&str) -> String) -> Result
     Ok(())
 }
 
-/// The vehicle's lane: the one given if its position allows it, else the one under its x.
-fn vehicle_lane(road: &Road, v: &VehicleInput, f: &dyn Fn(&str) -> String) -> Result<u32> {
-    let lane_of_x = road.lane_of(v.x).ok_or_else(|| {
+/// The vehicle's lane: the one given if its position `x` allows it, else the one under `x`.
+fn vehicle_lane(
+    road: &Road,
+    id: u64,
+    x: f64,
+    lane: Option<u32>,
+    f: &dyn Fn(&str) -> String,
+) -> Result<u32> {
+    let lane_of_x = road.lane_of(x).ok_or_else(|| {
         Error::field(
             f("x"),
             format!(
                 "vehicle {} at x = {} m is outside the road [{}, {}] m",
-                v.id,
-                v.x,
+                id,
+                x,
                 road.markings()[0],
                 road.markings()[road.markings().len() - 1]
             ),
         )
     })?;
-    match v.lane {
+    match lane {
         Some(l) if !road.has_lane(l) => Err(Error::field(
             f("lane"),
             format!("lane {l} does not exist (road has {} lanes)", road.lanes()),
@@ -409,12 +539,12 @@ fn vehicle_lane(road: &Road, v: &VehicleInput, f: &dyn Fn(&str) -> String) -> Re
             // A vehicle straddling a marking may be given either lane; one whose centre is
             // further than LANE_TOLERANCE_M outside its lane contradicts its position.
             let (left, right) = (road.markings()[l as usize - 1], road.markings()[l as usize]);
-            if v.x < left - LANE_TOLERANCE_M || v.x > right + LANE_TOLERANCE_M {
+            if x < left - LANE_TOLERANCE_M || x > right + LANE_TOLERANCE_M {
                 return Err(Error::field(
                     f("lane"),
                     format!(
                         "vehicle {} is given lane {l} ([{left}, {right}] m) but its x = {} m lies in lane {lane_of_x}",
-                        v.id, v.x
+                        id, x
                     ),
                 ));
             }

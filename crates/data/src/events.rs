@@ -156,6 +156,7 @@ impl Traffic {
                     length: t.length,
                     width: t.width,
                     lane,
+                    tracked: false,
                 }
             })
             .collect();

@@ -6,7 +6,7 @@
 //! `areas` and `features` code the server runs, `prepare` writes the arrays, the split and the
 //! summary, and `stats` computes the traffic statistics used to calibrate simulated traffic.
 
-pub mod ekf;
+pub use scenecast_core::ekf;
 pub mod events;
 pub mod highd;
 pub mod ngsim;

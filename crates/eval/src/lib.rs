@@ -759,6 +759,8 @@ fn scene_plot(predictor: &Predictor, c: &Case, opts: &EvalOptions) -> Result<Sce
         seed: opts.seed,
         sampler: opts.sampler,
         output: OutputOptions::default(),
+        ego: None,
+        what_if: vec![],
     };
     let resp = predictor.predict(&req)?;
     let mut samples = Vec::new();

@@ -116,6 +116,9 @@ pub(crate) fn model_cells(
                         n: opts.samples,
                         horizon_steps: c.steps,
                         seed: sampler::task_seed(opts.seed, i, r as usize),
+                        ego: None,
+                        fixed_ttlc: None,
+                        final_check: true,
                     }
                 })
                 .collect();
@@ -383,6 +386,8 @@ pub(crate) fn served_scores(
             horizon_steps: c.steps,
             seed: sampler::task_seed(opts.seed, i, N_AREAS),
             sampler: opts.sampler,
+            ego: None,
+            what_if: vec![],
             output: OutputOptions {
                 samples_per_area: None,
                 fields: vec![Field::X, Field::Y],

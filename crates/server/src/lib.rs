@@ -82,6 +82,9 @@ pub struct ServeArgs {
     /// Largest response a request may ask for (bytes); more is refused at admission with 422.
     #[arg(long, env = "SCENECAST_MAX_RESPONSE_BYTES", default_value_t = api::DEFAULT_MAX_RESPONSE_BYTES)]
     pub max_response_bytes: u64,
+    /// Most candidate plans of the ego per request.
+    #[arg(long, env = "SCENECAST_MAX_PLANS", default_value_t = api::DEFAULT_MAX_PLANS)]
+    pub max_plans: usize,
     /// Time a client has to send a request's headers, and the longest a keep-alive
     /// connection may stay idle between requests (ms).
     #[arg(long, env = "SCENECAST_HEADER_TIMEOUT_MS", default_value_t = 5000)]
@@ -153,6 +156,7 @@ impl ServeArgs {
             max_horizon: self.max_horizon,
             max_request_rows: self.max_request_rows,
             max_response_bytes: self.max_response_bytes,
+            max_plans: self.max_plans,
         }
     }
 
@@ -481,6 +485,7 @@ async fn model_info(
             "max_horizon": l.max_horizon,
             "max_request_rows": l.max_request_rows,
             "max_response_bytes": l.max_response_bytes,
+            "max_plans": l.max_plans,
             "compute_budget_rows": s.budget_rows,
             "max_concurrent": s.args.max_concurrent,
             "deadline_ms": s.args.deadline_ms,
@@ -745,5 +750,6 @@ mod tests {
         assert_eq!(served.max_horizon, core.max_horizon);
         assert_eq!(served.max_request_rows, core.max_request_rows);
         assert_eq!(served.max_response_bytes, core.max_response_bytes);
+        assert_eq!(served.max_plans, core.max_plans);
     }
 }

@@ -174,6 +174,35 @@ pub fn filter_and_smooth(
     }
 }
 
+/// Longest stretch (s) at the start of a track over which [`current_state`] takes the first
+/// speed as a finite difference: long enough to average the position noise, short enough to
+/// be one speed.
+const INITIAL_SPEED_WINDOW_S: f64 = 0.5;
+
+/// The causal tracker's estimate at the last point of a track (`t` increasing, positions
+/// measured): how the server turns a vehicle's history into its state, with the filter that
+/// gives the prediction inputs of the data path. The first speed, which NGSIM's `v_Vel` gives
+/// the data path, is the finite difference over the track's first half second. `None` for an
+/// empty track.
+pub fn current_state(t: &[f64], xs: &[f64], ys: &[f64]) -> Option<Smoothed> {
+    let first = *t.first()?;
+    let k = t
+        .iter()
+        .rposition(|&ti| ti - first <= INITIAL_SPEED_WINDOW_S + 1e-9)
+        .unwrap_or(0)
+        .max(1)
+        .min(t.len() - 1);
+    let v0 = if k == 0 {
+        0.0
+    } else {
+        (ys[k] - ys[0]) / (t[k] - t[0])
+    };
+    forward(t, xs, ys, v0, &EkfParams::tracker())
+        .filt_s
+        .last()
+        .map(output)
+}
+
 /// What the forward pass keeps for the backward one.
 struct Forward {
     filt_s: Vec<S>,
@@ -388,6 +417,43 @@ mod tests {
         // The filter lags a lane change the smoother sees coming: at its start (4 s) the
         // smoother already knows the lateral speed is rising.
         assert!(a.smoothed[45].lateral_velocity > a.filtered[45].lateral_velocity);
+    }
+
+    #[test]
+    fn the_current_state_is_the_trackers_last_estimate() {
+        // 2 s of the lane change's middle, measured with noise: the estimate is the forward
+        // filter's last one (first speed from the first half second), and near the truth.
+        let (t, truth) = truth();
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let noise = Normal::new(0.0, 0.1).unwrap();
+        let span = 40..61;
+        let ts: Vec<f64> = t[span.clone()].to_vec();
+        let xs: Vec<f64> = truth[span.clone()]
+            .iter()
+            .map(|s| s.x + noise.sample(&mut rng))
+            .collect();
+        let ys: Vec<f64> = truth[span.clone()]
+            .iter()
+            .map(|s| s.y + noise.sample(&mut rng))
+            .collect();
+        let got = current_state(&ts, &xs, &ys).unwrap();
+        let v0 = (ys[5] - ys[0]) / (ts[5] - ts[0]);
+        let want = *forward(&ts, &xs, &ys, v0, &EkfParams::tracker())
+            .filt_s
+            .last()
+            .unwrap();
+        assert_eq!(got, output(&want));
+        let last = &truth[60];
+        assert!(
+            (got.speed - last.speed).abs() < 1.0,
+            "{got:?} against {last:?}"
+        );
+        assert!(
+            (got.lateral_velocity - last.lateral_velocity).abs() < 0.4,
+            "{got:?} against {last:?}"
+        );
+        assert!(current_state(&[], &[], &[]).is_none());
+        assert_eq!(current_state(&[0.0], &[1.0], &[2.0]).unwrap().x, 1.0);
     }
 
     #[test]
