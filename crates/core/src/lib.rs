@@ -7,7 +7,10 @@
 //! `features` (SIMP input, CVAE conditions; shared with dataset preparation) -> `simp` (area
 //! weights and GMMs, via `gmm`, calibrated by `simp_calibration`) -> `sampler` (Algorithm 1
 //! over the `cvae` decoders, with `kinematics`) -> `api` (response), orchestrated by
-//! `predictor`. `out_of_distribution` flags inputs outside the training data, `cancel` stops
+//! `predictor`. A planner's questions ride on the same flow: `ego_plan` (the ego's candidate
+//! plans, which the sampler follows for the ego), `what_if` (forced models, fixed T, chosen
+//! areas or weights) and `ekf` (a vehicle's history -> its state, the data path's forward
+//! filter). `out_of_distribution` flags inputs outside the training data, `cancel` stops
 //! work whose client is gone, `models` reads the manifest and loads a model directory through
 //! a [`net::NetLoader`]. Every failure is an [`Error`].
 
