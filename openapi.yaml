@@ -221,13 +221,13 @@ components:
         id: { type: integer, minimum: 0, description: 'Unique within the scene.' }
         x: { type: number, description: 'Lateral centre (m); within 1 m of the road.' }
         y: { type: number, description: 'Longitudinal front position (m), |y| <= 1e6.' }
-        speed: { type: number, minimum: -0.5, maximum: 90, description: 'm/s; down to -0.5 (tracker noise on a stopped vehicle) is taken as 0. Required unless `history` is given.' }
+        speed: { type: [number, 'null'], minimum: -0.5, maximum: 90, description: 'm/s; down to -0.5 (tracker noise on a stopped vehicle) is taken as 0. Required unless `history` is given.' }
         lateral_velocity: { type: number, default: 0, minimum: -10, maximum: 10 }
         acceleration: { type: number, default: 0, minimum: -20, maximum: 20 }
         length: { type: number, default: 4.5, minimum: 0.5, maximum: 40 }
         width: { type: number, default: 1.8, minimum: 0.3, maximum: 5 }
         lane: { type: [integer, 'null'], minimum: 1, description: 'Derived from x when absent. When given, x must lie within the lane or at most 1 m outside its markings (a lane change straddles the marking); otherwise 422.' }
-        history: { $ref: '#/components/schemas/History' }
+        history: { anyOf: [{ $ref: '#/components/schemas/History' }, { type: 'null' }] }
     History:
       type: object
       additionalProperties: false
@@ -251,7 +251,7 @@ components:
         and lateral position. Speeds 0-90 m/s; a point more than 9 m (0.1 s at 90 m/s) from the
         one before - the first from the ego's position - is a jump (422 naming the point).
       properties:
-        name: { type: string, maxLength: 64, description: 'Echoed in the response.' }
+        name: { type: [string, 'null'], maxLength: 64, description: 'Echoed in the response.' }
         x: { type: array, minItems: 1, maxItems: 80, items: { type: number } }
         y: { type: array, minItems: 1, maxItems: 80, items: { type: number } }
         speed: { type: array, minItems: 1, maxItems: 80, items: { type: number, minimum: 0, maximum: 90 } }
@@ -283,14 +283,14 @@ components:
       properties:
         area: { type: integer, minimum: 1, maximum: 5, description: 'An existing area of the target (a masked one is 422).' }
         model:
-          enum: [yield, pass]
+          enum: [yield, pass, null]
           description: >-
             The motion model to use instead of the area's own (lane-change areas). A forced yield
             enters the gap behind the area's reference vehicle, a forced pass the gap ahead of
             it, each observing the vehicles that model observes; the final-state check is off for
             the area (SIMP's destination distribution describes its own model). Forcing yield
             needs a real reference vehicle.
-        ttlc: { type: number, minimum: 0.1, maximum: 30, description: 'T (s) for every sample instead of a draw from the TTLC distribution (lane-change areas); at most sampler.max_ttlc.' }
+        ttlc: { type: [number, 'null'], minimum: 0.1, maximum: 30, description: 'T (s) for every sample instead of a draw from the TTLC distribution (lane-change areas); at most sampler.max_ttlc.' }
     WhatIf:
       type: object
       additionalProperties: false
@@ -300,8 +300,8 @@ components:
         what they changed in each area's `overridden`.
       properties:
         target: { type: integer, minimum: 0, description: 'One of the request''s targets, once.' }
-        areas: { type: array, minItems: 1, maxItems: 5, items: { type: integer, minimum: 1, maximum: 5 }, description: 'Sample only these existing areas; the weights are renormalised over them.' }
-        weights: { type: array, minItems: 5, maxItems: 5, items: { type: number, minimum: 0 }, description: 'Weights instead of SIMP''s, in area order; 0 for masked areas, not all 0; normalised.' }
+        areas: { type: [array, 'null'], minItems: 1, maxItems: 5, items: { type: integer, minimum: 1, maximum: 5 }, description: 'Sample only these existing areas; the weights are renormalised over them.' }
+        weights: { type: [array, 'null'], minItems: 5, maxItems: 5, items: { type: number, minimum: 0 }, description: 'Weights instead of SIMP''s, in area order; 0 for masked areas, not all 0; normalised.' }
         overrides: { type: array, maxItems: 5, items: { $ref: '#/components/schemas/AreaOverride' } }
     Scene:
       type: object
@@ -372,7 +372,7 @@ components:
         seed: { type: [integer, 'null'], minimum: 0, description: 'Same seed, same response. Random (and reported) when absent; a server-chosen seed is below 2^53, so a client reading numbers as doubles can send it back. Seeds of your own above 2^53 - 1 work but do not survive such clients.' }
         sampler: { $ref: '#/components/schemas/SamplerOptions' }
         output: { $ref: '#/components/schemas/OutputOptions' }
-        ego: { $ref: '#/components/schemas/Ego' }
+        ego: { anyOf: [{ $ref: '#/components/schemas/Ego' }, { type: 'null' }] }
         what_if: { type: array, maxItems: 32, items: { $ref: '#/components/schemas/WhatIf' } }
     Redraws:
       type: object
@@ -567,10 +567,10 @@ components:
             max_targets: { type: integer }
             max_samples: { type: integer }
             max_horizon: { type: number }
-            max_request_rows: { type: integer, description: 'Most decoder rows a request may cost in the worst case: targets x samples x horizon steps x (1 + plans) x 2 x (1 + max_sample_redraws) x (1 + max_step_redraws); more is 422.' }
+            max_request_rows: { type: integer, description: 'Most decoder rows a request may cost in the worst case: (targets + plans x targets with the ego among their neighbours) x samples x horizon steps x 2 x (1 + max_sample_redraws) x (1 + max_step_redraws); more is 422.' }
             max_response_bytes: { type: integer, description: 'Largest response a request may ask for (estimated at admission from the output options); more is 422.' }
             max_plans: { type: integer, description: 'Most candidate plans of the ego per request.' }
-            compute_budget_rows: { type: integer, description: 'Decoder rows without redraws (targets x samples x steps x (1 + plans)) all admitted requests may hold at once; a request that does not fit now gets 503 over_budget.' }
+            compute_budget_rows: { type: integer, description: 'Decoder rows without redraws ((targets + plans x targets with the ego among their neighbours) x samples x steps) all admitted requests may hold at once; a request that does not fit now gets 503 over_budget.' }
             max_concurrent: { type: integer }
             deadline_ms: { type: integer }
             body_timeout_ms: { type: integer }

@@ -104,6 +104,16 @@ async fn the_ego_plan_moves_the_pass_outcome_and_the_ego_follows_it() {
         assert_eq!(sample["pred"]["x"].as_array().unwrap().len(), 40);
     }
     assert!(area(&plans[0], 5).get("conditioned_on_plan").is_none());
+    // The request's counters count the work once: the set without a plan, and of each plan
+    // the areas sampled for it.
+    let calls = |v: &Value| v["redraws"]["decoder_calls"].as_u64().unwrap_or(0);
+    let conditioned: u64 = plans
+        .iter()
+        .flat_map(|p| p["predictions"][0]["areas"].as_array().unwrap())
+        .filter(|a| a["conditioned_on_plan"] == true)
+        .map(calls)
+        .sum();
+    assert_eq!(calls(&body), calls(&body["predictions"][0]) + conditioned);
     s.stop().await.unwrap();
 }
 

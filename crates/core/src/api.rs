@@ -212,10 +212,13 @@ impl PredictRequest {
         self.sampler.check()?;
         self.output.check()?;
         let horizon_steps = (self.horizon * crate::sampler::SAMPLING_RATE_HZ).round() as usize;
-        let ego = self
+        let mut ego = self
             .ego
             .map(|e| e.validate(&scene, horizon_steps, limits.max_plans, limits.max_horizon))
             .transpose()?;
+        if let Some(e) = ego.as_mut() {
+            e.count_touched(&scene, &targets);
+        }
         let what_if = crate::what_if::validate(&scene, &targets, self.what_if, &self.sampler)?;
         let valid = ValidRequest {
             scene,
@@ -405,7 +408,7 @@ impl ValidRequest {
             return Err(Error::limit(
                 "samples",
                 format!(
-                    "this request may cost up to {rows} decoder rows (targets x samples x horizon steps x (1 + plans) x 2 x (1 + sampler.max_sample_redraws) x (1 + sampler.max_step_redraws)), over the limit of {}: ask for fewer samples, targets, plans or seconds of horizon, or lower the redraw bounds",
+                    "this request may cost up to {rows} decoder rows ((targets + plans x targets with the ego as a neighbour) x samples x horizon steps x 2 x (1 + sampler.max_sample_redraws) x (1 + sampler.max_step_redraws)), over the limit of {}: ask for fewer samples, targets, plans or seconds of horizon, or lower the redraw bounds",
                     limits.max_request_rows
                 ),
             ));
@@ -426,15 +429,18 @@ impl ValidRequest {
 
     /// Decoder rows without any redraw: one per sample and step (a pass after its insertion
     /// costs two). What the workers really do, give or take the redraws.
+    /// With plans, each plan adds the rows of the targets it can touch (those with the ego
+    /// among their neighbours), all of whose samples may fall in areas with the ego.
     pub fn nominal_rows(&self) -> u64 {
-        self.targets.len() as u64
-            * self.samples as u64
-            * self.horizon_steps as u64
-            * self.prediction_sets()
+        let per_target = self.samples as u64 * self.horizon_steps as u64;
+        let plan_rows = self.ego.as_ref().map_or(0, |e| {
+            e.plans.len() as u64 * e.touched_targets as u64 * per_target
+        });
+        self.targets.len() as u64 * per_target + plan_rows
     }
 
-    /// Prediction sets the response carries: the one without a plan, then one per plan (each
-    /// at most as costly as the first: only the areas the ego takes part in are sampled again).
+    /// Prediction sets the response carries: the one without a plan, then one per plan (only
+    /// the areas the ego takes part in are sampled again, but every set is returned whole).
     pub fn prediction_sets(&self) -> u64 {
         1 + self.ego.as_ref().map_or(0, |e| e.plans.len() as u64)
     }

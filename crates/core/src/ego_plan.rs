@@ -50,6 +50,25 @@ pub struct EgoPlans {
     pub id: u64,
     /// The plans, in request order.
     pub plans: Vec<Plan>,
+    /// Targets that have the ego among their neighbours car1..car7: the only ones whose areas
+    /// a plan can touch (set by the request's validation, for its cost bound).
+    pub touched_targets: usize,
+}
+
+impl EgoPlans {
+    /// Counts the targets that have the ego among their neighbours.
+    pub fn count_touched(&mut self, scene: &Scene, targets: &[u64]) {
+        self.touched_targets = targets
+            .iter()
+            .filter_map(|&id| scene.get(id))
+            .filter(|p| {
+                crate::areas::Neighbours::find(scene, p)
+                    .slots()
+                    .iter()
+                    .any(|a| a.and_then(|a| a.id) == Some(self.id))
+            })
+            .count();
+    }
 }
 
 /// One validated plan.
@@ -156,7 +175,11 @@ impl EgoInput {
                 })
             })
             .collect::<Result<Vec<_>>>()?;
-        Ok(EgoPlans { id: self.id, plans })
+        Ok(EgoPlans {
+            id: self.id,
+            plans,
+            touched_targets: 0,
+        })
     }
 }
 

@@ -396,11 +396,14 @@ fn assemble(
     }
     let base = sampled.swap_remove(0);
     let predictions = target_predictions(req, plans, &described, base, &flagged, false);
-    for p in predictions
-        .iter()
-        .chain(plan_sets.iter().flat_map(|s| &s.predictions))
-    {
+    // The work done, once: set 0, and of each plan's set the areas sampled for it.
+    for p in &predictions {
         total.add(&p.redraws);
+    }
+    for p in plan_sets.iter().flat_map(|s| &s.predictions) {
+        for a in p.areas.iter().filter(|a| a.conditioned_on_plan) {
+            total.add(&a.redraws.unwrap_or_default());
+        }
     }
     PredictResponse {
         model_version: String::new(),
