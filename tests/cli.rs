@@ -105,4 +105,28 @@ fn cli_scene_turns_a_recorded_frame_into_a_request_that_predicts() {
     assert!(p.status.success(), "{}", String::from_utf8_lossy(&p.stderr));
     let r: Value = serde_json::from_slice(&p.stdout).unwrap();
     assert_eq!(r["predictions"].as_array().unwrap().len(), 3);
+    // With two seconds of recorded positions the server tracks each vehicle itself.
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_scenecast"))
+        .args(["scene", "--frame", "30", "--targets", "3", "--samples", "8"])
+        .args(["--history", "2"])
+        .arg(&csv)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let body: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let h = &body["scene"]["vehicles"][0]["history"];
+    assert_eq!(h["t"].as_array().unwrap().len(), 20, "{h}");
+    assert_eq!(h["t"][0], -2.0);
+    std::fs::write(&path, &out.stdout).unwrap();
+    let p = run_predict(&path);
+    assert!(p.status.success(), "{}", String::from_utf8_lossy(&p.stderr));
+    let r: Value = serde_json::from_slice(&p.stdout).unwrap();
+    for t in r["predictions"].as_array().unwrap() {
+        let speed = t["state"]["speed"].as_f64().unwrap();
+        assert!((speed - 12.0).abs() < 0.5, "tracked speed {speed}");
+    }
 }

@@ -1,6 +1,7 @@
 //! `scenecast scene`: print a POST /predict body made from one recorded frame of NGSIM-format data
 //! (the forward filter's estimates up to that frame, as a planner's tracker knows them), e.g. to
-//! replay real traffic against the server.
+//! replay real traffic against the server. With `--history`, each vehicle carries its recorded
+//! positions of the last seconds instead, and the server runs the tracker itself.
 
 use anyhow::Context;
 use std::path::PathBuf;
@@ -25,6 +26,10 @@ pub struct Args {
     /// Seed in the body.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Seconds of recorded positions each vehicle carries as its `history` (0 = none; at most
+    /// 9.9); its position is then the recorded one at the frame.
+    #[arg(long, default_value_t = 0.0)]
+    pub history: f64,
 }
 
 /// Runs the command.
@@ -36,7 +41,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         targets,
         samples,
         seed,
+        history,
     } = args;
+    if !(0.0..=9.9).contains(&history) {
+        anyhow::bail!("--history must be between 0 and 9.9 s, got {history}");
+    }
     let road = scenecast::data::road::read(&scenecast::data::road::beside(&input))?;
     let tracks = scenecast::data::ngsim::read(&input)?;
     let traffic = scenecast::data::events::Traffic::new(road, &tracks, &Default::default());
@@ -62,6 +71,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
         v.speed = v.speed.map(round);
     }
+    if history > 0.0 {
+        add_histories(&mut input.vehicles, &tracks, frame, history);
+    }
     let mut by_distance: Vec<(f64, u64)> = input
         .vehicles
         .iter()
@@ -80,4 +92,43 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     println!("{}", serde_json::to_string_pretty(&body)?);
     Ok(())
+}
+
+/// Gives every vehicle that was recorded before `frame` its measured positions of the last
+/// `seconds` as a history, and its measured position at `frame` as its own.
+fn add_histories(
+    vehicles: &mut [scenecast::scene::VehicleInput],
+    tracks: &[scenecast::data::ngsim::Track],
+    frame: i64,
+    seconds: f64,
+) {
+    let first = frame - (seconds * scenecast::sampler::SAMPLING_RATE_HZ).round() as i64;
+    let dt = scenecast::sampler::DT;
+    let round = |v: f64| (v * 1000.0).round() / 1000.0;
+    for v in vehicles.iter_mut() {
+        let Some(track) = tracks.iter().find(|t| t.vehicle == v.id) else {
+            continue;
+        };
+        let Some(now) = track.rows.iter().find(|r| r.frame == frame) else {
+            continue;
+        };
+        let past: Vec<_> = track
+            .rows
+            .iter()
+            .filter(|r| (first..frame).contains(&r.frame))
+            .collect();
+        if past.is_empty() {
+            continue;
+        }
+        v.x = round(now.x);
+        v.y = round(now.y);
+        v.history = Some(scenecast::scene::HistoryInput {
+            t: past
+                .iter()
+                .map(|r| round((r.frame - frame) as f64 * dt))
+                .collect(),
+            x: past.iter().map(|r| round(r.x)).collect(),
+            y: past.iter().map(|r| round(r.y)).collect(),
+        });
+    }
 }
