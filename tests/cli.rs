@@ -77,17 +77,23 @@ fn cli_scene_turns_a_recorded_frame_into_a_request_that_predicts() {
         })
         .collect();
     let csv = common::write_fixture(dir.path(), "rec", &tracks);
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_scenecast"))
-        .args(["scene", "--frame", "30", "--targets", "3", "--samples", "8"])
-        .arg(&csv)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let body: Value = serde_json::from_slice(&out.stdout).unwrap();
+    // `scenecast scene` at frame 30 with three targets, and `extra` arguments.
+    let scene_body = |extra: &[&str]| -> (Vec<u8>, Value) {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_scenecast"))
+            .args(["scene", "--frame", "30", "--targets", "3", "--samples", "8"])
+            .args(extra)
+            .arg(&csv)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let body = serde_json::from_slice(&out.stdout).unwrap();
+        (out.stdout, body)
+    };
+    let (stdout, body) = scene_body(&[]);
     assert_eq!(body["scene"]["vehicles"].as_array().unwrap().len(), 12);
     assert_eq!(body["targets"].as_array().unwrap().len(), 3);
     // Positions are the recorded ones at frame 30 (feet in the file, metres here).
@@ -100,31 +106,21 @@ fn cli_scene_turns_a_recorded_frame_into_a_request_that_predicts() {
     assert!((v0["y"].as_f64().unwrap() - 36.0).abs() < 0.05, "{v0}");
     assert!((v0["speed"].as_f64().unwrap() - 12.0).abs() < 0.05, "{v0}");
     let path = dir.path().join("req.json");
-    std::fs::write(&path, &out.stdout).unwrap();
-    let p = run_predict(&path);
-    assert!(p.status.success(), "{}", String::from_utf8_lossy(&p.stderr));
-    let r: Value = serde_json::from_slice(&p.stdout).unwrap();
+    // The body predicts, with the CLI that reads it.
+    let predicted = |body: &[u8]| -> Value {
+        std::fs::write(&path, body).unwrap();
+        let p = run_predict(&path);
+        assert!(p.status.success(), "{}", String::from_utf8_lossy(&p.stderr));
+        serde_json::from_slice(&p.stdout).unwrap()
+    };
+    let r = predicted(&stdout);
     assert_eq!(r["predictions"].as_array().unwrap().len(), 3);
     // With two seconds of recorded positions the server tracks each vehicle itself.
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_scenecast"))
-        .args(["scene", "--frame", "30", "--targets", "3", "--samples", "8"])
-        .args(["--history", "2"])
-        .arg(&csv)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let body: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let (stdout, body) = scene_body(&["--history", "2"]);
     let h = &body["scene"]["vehicles"][0]["history"];
     assert_eq!(h["t"].as_array().unwrap().len(), 20, "{h}");
     assert_eq!(h["t"][0], -2.0);
-    std::fs::write(&path, &out.stdout).unwrap();
-    let p = run_predict(&path);
-    assert!(p.status.success(), "{}", String::from_utf8_lossy(&p.stderr));
-    let r: Value = serde_json::from_slice(&p.stdout).unwrap();
+    let r = predicted(&stdout);
     for t in r["predictions"].as_array().unwrap() {
         let speed = t["state"]["speed"].as_f64().unwrap();
         assert!((speed - 12.0).abs() < 0.5, "tracked speed {speed}");

@@ -212,13 +212,18 @@ impl PredictRequest {
         self.sampler.check()?;
         self.output.check()?;
         let horizon_steps = (self.horizon * crate::sampler::SAMPLING_RATE_HZ).round() as usize;
-        let mut ego = self
+        let ego = self
             .ego
-            .map(|e| e.validate(&scene, horizon_steps, limits.max_plans, limits.max_horizon))
+            .map(|e| {
+                e.validate(
+                    &scene,
+                    &targets,
+                    horizon_steps,
+                    limits.max_plans,
+                    limits.max_horizon,
+                )
+            })
             .transpose()?;
-        if let Some(e) = ego.as_mut() {
-            e.count_touched(&scene, &targets);
-        }
         let what_if = crate::what_if::validate(&scene, &targets, self.what_if, &self.sampler)?;
         let valid = ValidRequest {
             scene,
@@ -483,33 +488,26 @@ impl ValidRequest {
 /// Python's and JavaScript's encoders write) or one too large for a double (`1e999`): a value
 /// of a field, named with a 422 rather than refused as a malformed body.
 fn non_finite_at(body: &[u8], line: usize, column: usize) -> bool {
-    let Some(start) = body
+    let line_start: usize = body
         .split(|&b| b == b'\n')
-        .nth(line.saturating_sub(1))
-        .map(|l| l.as_ptr() as usize - body.as_ptr() as usize)
-    else {
-        return false;
-    };
-    let at = start + column.saturating_sub(1);
-    // The parser reports a too-large number at its end, a bad token at its start.
-    let token_start = body[..at.min(body.len())]
+        .take(line.saturating_sub(1))
+        .map(|l| l.len() + 1)
+        .sum();
+    let at = (line_start + column.saturating_sub(1)).min(body.len());
+    // The parser reports a too-large number at its end, a bad token at its start: take the
+    // whole token around the position.
+    let in_token = |b: &u8| b.is_ascii_alphanumeric() || b"+-.".contains(b);
+    let start = body[..at]
         .iter()
-        .rposition(|b| !(b.is_ascii_alphanumeric() || b"+-.".contains(b)))
+        .rposition(|b| !in_token(b))
         .map_or(0, |i| i + 1);
-    let token_end = body[token_start..]
+    let end = body[start..]
         .iter()
-        .position(|b| !(b.is_ascii_alphanumeric() || b"+-.".contains(b)))
-        .map_or(body.len(), |i| token_start + i);
-    let token = &body[token_start..token_end];
-    let digits = token
-        .first()
-        .is_some_and(|b| b.is_ascii_digit() || *b == b'-');
-    token.starts_with(b"NaN")
-        || token.starts_with(b"Infinity")
-        || token.starts_with(b"-Infinity")
-        || (digits
-            && std::str::from_utf8(token)
-                .is_ok_and(|t| t.parse::<f64>().is_ok_and(|v| v.is_infinite())))
+        .position(|b| !in_token(b))
+        .map_or(body.len(), |i| start + i);
+    // Rust reads `NaN`, `Infinity`, `-Infinity` and `1e999` as the non-finite doubles they are.
+    std::str::from_utf8(&body[start..end])
+        .is_ok_and(|t| t.parse::<f64>().is_ok_and(|v| !v.is_finite()))
 }
 
 /// serde_json appends " at line L column C" to its messages; the JSON error body carries the

@@ -172,6 +172,11 @@ impl Agent {
     pub fn is_virtual(&self) -> bool {
         self.id.is_none()
     }
+
+    /// Whether this is the real vehicle `id`.
+    pub fn is(&self, id: u64) -> bool {
+        self.id == Some(id)
+    }
 }
 
 /// The surrounding vehicles of P, numbered as in the paper's figure.
@@ -279,6 +284,17 @@ pub struct InsertionArea {
 }
 
 impl InsertionArea {
+    /// Whether vehicle `id` takes part in this (existing) area: as its reference or as a
+    /// vehicle its motion model observes.
+    pub fn involves(&self, id: u64) -> bool {
+        self.exists
+            && self
+                .reference
+                .iter()
+                .chain(self.observed.iter().flatten())
+                .any(|a| a.is(id))
+    }
+
     /// The lateral geometry the area's motion model is conditioned on: the direction of the
     /// move, the destination lane's centre and the mark crossed.
     pub fn geometry(&self) -> LaneGeometry {

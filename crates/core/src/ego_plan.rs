@@ -7,10 +7,11 @@
 //! the predicted vehicle's actions are decoded from conditions that hold the planned ego state
 //! at every step. docs/planner-queries.md has the rules and why SIMP is not re-weighted.
 
+use crate::areas::Neighbours;
 use crate::error::{Error, Result};
 use crate::features::VehicleState;
 use crate::kinematics::{DT, SAMPLING_RATE_HZ};
-use crate::scene::{MAX_IMPLIED_SPEED, Scene};
+use crate::scene::{MAX_IMPLIED_SPEED, Scene, jump};
 use serde::{Deserialize, Serialize};
 
 /// Longest plan name (characters).
@@ -51,24 +52,8 @@ pub struct EgoPlans {
     /// The plans, in request order.
     pub plans: Vec<Plan>,
     /// Targets that have the ego among their neighbours car1..car7: the only ones whose areas
-    /// a plan can touch (set by the request's validation, for its cost bound).
+    /// a plan can touch (for the request's cost bound).
     pub touched_targets: usize,
-}
-
-impl EgoPlans {
-    /// Counts the targets that have the ego among their neighbours.
-    pub fn count_touched(&mut self, scene: &Scene, targets: &[u64]) {
-        self.touched_targets = targets
-            .iter()
-            .filter_map(|&id| scene.get(id))
-            .filter(|p| {
-                crate::areas::Neighbours::find(scene, p)
-                    .slots()
-                    .iter()
-                    .any(|a| a.and_then(|a| a.id) == Some(self.id))
-            })
-            .count();
-    }
 }
 
 /// One validated plan.
@@ -136,6 +121,7 @@ impl EgoInput {
     pub fn validate(
         self,
         scene: &Scene,
+        targets: &[u64],
         horizon_steps: usize,
         max_plans: usize,
         max_horizon: f64,
@@ -175,10 +161,21 @@ impl EgoInput {
                 })
             })
             .collect::<Result<Vec<_>>>()?;
+        let touched_targets = targets
+            .iter()
+            .filter_map(|&id| scene.get(id))
+            .filter(|p| {
+                Neighbours::find(scene, p)
+                    .slots()
+                    .iter()
+                    .flatten()
+                    .any(|a| a.is(self.id))
+            })
+            .count();
         Ok(EgoPlans {
             id: self.id,
             plans,
-            touched_targets: 0,
+            touched_targets,
         })
     }
 }
@@ -230,8 +227,7 @@ impl PlanInput {
                     format!("must be between 0 and {MAX_IMPLIED_SPEED} m/s"),
                 ));
             }
-            let dist = (p[0] - last.0).hypot(p[1] - last.1);
-            if dist > MAX_IMPLIED_SPEED * DT {
+            if let Some(dist) = jump(last, (p[0], p[1]), DT) {
                 let from = if i == 0 {
                     "the ego's position".to_string()
                 } else {

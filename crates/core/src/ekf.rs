@@ -186,16 +186,16 @@ const INITIAL_SPEED_WINDOW_S: f64 = 0.5;
 /// empty track.
 pub fn current_state(t: &[f64], xs: &[f64], ys: &[f64]) -> Option<Smoothed> {
     let first = *t.first()?;
+    // The last point within the window, and at least the second one.
     let k = t
         .iter()
         .rposition(|&ti| ti - first <= INITIAL_SPEED_WINDOW_S + 1e-9)
         .unwrap_or(0)
-        .max(1)
-        .min(t.len() - 1);
-    let v0 = if k == 0 {
-        0.0
-    } else {
+        .max(1);
+    let v0 = if k < t.len() {
         (ys[k] - ys[0]) / (t[k] - t[0])
+    } else {
+        0.0
     };
     forward(t, xs, ys, v0, &EkfParams::tracker())
         .filt_s

@@ -60,14 +60,6 @@ struct TargetPlan {
     state: Option<TrackedState>,
 }
 
-/// The options of a target without what-ifs.
-const NO_WHAT_IF: WhatIf = WhatIf {
-    weights: None,
-    only: None,
-    model: [None; N_AREAS],
-    ttlc: [None; N_AREAS],
-};
-
 /// One sampling task: (prediction set, target, area). Set 0 is the prediction without a plan,
 /// set k the one given plan k - 1.
 type Task = (usize, usize, usize);
@@ -139,23 +131,18 @@ impl Predictor {
             .into_iter()
             .zip(outs)
             .enumerate()
-            .map(|(t, ((p, areas), simp))| {
-                let what_if = req.what_if.get(t).unwrap_or(&NO_WHAT_IF);
+            .map(|(t, ((p, mut areas), simp))| {
+                let what_if = req.what_if.get(t).unwrap_or(&WhatIf::NONE);
                 let weights = what_if.weights(&simp.weights);
                 let n = sampler::allocate(&weights, req.samples, req.sampler.min_weight);
-                let forced: [(InsertionArea, MotionModel); N_AREAS] =
-                    std::array::from_fn(|a| what_if.area(&areas, a));
-                let is_ego = |a: &Option<Agent>| ego.is_some() && a.and_then(|a| a.id) == ego;
-                let ego_in = std::array::from_fn(|a| {
-                    let area = &forced[a].0;
-                    area.exists && (is_ego(&area.reference) || area.observed.iter().any(is_ego))
-                });
+                let models = what_if.force_models(&mut areas);
+                let ego_in = std::array::from_fn(|a| ego.is_some_and(|id| areas[a].involves(id)));
                 TargetPlan {
                     id: p.id,
                     lane: p.lane,
                     pred: Agent::of(p),
-                    models: forced.each_ref().map(|f| f.1),
-                    areas: forced.map(|f| f.0),
+                    models,
+                    areas,
                     simp,
                     weights,
                     n,

@@ -715,13 +715,12 @@ impl<'t, 'a> Group<'t, 'a> {
             .iter()
             .filter_map(|task| {
                 let reference = task.area.reference?;
-                let ego = task.ego.map(|e| e.id);
-                let is_ego = |a: Option<Agent>| ego.is_some() && a.and_then(|a| a.id) == ego;
+                let is_ego = |a: &Agent| task.ego.is_some_and(|e| a.is(e.id));
                 Some(TaskRun {
                     task,
                     reference,
-                    ego_ref: is_ego(Some(reference)),
-                    ego_obs: task.area.observed.map(is_ego),
+                    ego_ref: is_ego(&reference),
+                    ego_obs: task.area.observed.map(|o| o.as_ref().is_some_and(is_ego)),
                     new_leader: task.area.observed[1].filter(|_| !is_keep),
                     fp_pred: footprint(&task.pred),
                     fp_ref: footprint(&reference),

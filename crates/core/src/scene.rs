@@ -86,6 +86,13 @@ pub const MAX_HISTORY_S: f64 = 10.0;
 /// not a vehicle.
 pub const MAX_IMPLIED_SPEED: f64 = 90.0;
 
+/// The distance (m) from `from` to `to` (x, y) when it is a jump: farther than
+/// [`MAX_IMPLIED_SPEED`] allows in `dt` seconds.
+pub fn jump(from: (f64, f64), to: (f64, f64), dt: f64) -> Option<f64> {
+    let dist = (to.0 - from.0).hypot(to.1 - from.1);
+    (dist > MAX_IMPLIED_SPEED * dt).then_some(dist)
+}
+
 fn default_length() -> f64 {
     DEFAULT_LENGTH_M
 }
@@ -428,8 +435,7 @@ fn tracked_state(h: &HistoryInput, v: &VehicleInput, f: &dyn Fn(&str) -> String)
                 "times must increase strictly and stay below 0 (the snapshot's own position is at t = 0)",
             ));
         }
-        let dist = (xs[k + 1] - xs[k]).hypot(ys[k + 1] - ys[k]);
-        if dist > MAX_IMPLIED_SPEED * dt {
+        if let Some(dist) = jump((xs[k], ys[k]), (xs[k + 1], ys[k + 1]), dt) {
             return Err(Error::field(
                 at("y"),
                 format!(

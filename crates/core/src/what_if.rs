@@ -51,8 +51,9 @@ pub struct WhatIfInput {
     pub overrides: Vec<AreaOverrideInput>,
 }
 
-/// The validated what-if options of one target; the default overrides nothing.
-#[derive(Debug, Clone, Default, PartialEq)]
+/// The validated what-if options of one target; the default ([`WhatIf::NONE`]) overrides
+/// nothing.
+#[derive(Debug, Clone, PartialEq)]
 pub struct WhatIf {
     /// Weights instead of SIMP's (normalised).
     pub weights: Option<[f64; N_AREAS]>,
@@ -71,7 +72,21 @@ pub const OVERRIDDEN_MODEL: &str = "model";
 /// See [`OVERRIDDEN_WEIGHT`].
 pub const OVERRIDDEN_TTLC: &str = "ttlc";
 
+impl Default for WhatIf {
+    fn default() -> Self {
+        WhatIf::NONE
+    }
+}
+
 impl WhatIf {
+    /// No overrides.
+    pub const NONE: WhatIf = WhatIf {
+        weights: None,
+        only: None,
+        model: [None; N_AREAS],
+        ttlc: [None; N_AREAS],
+    };
+
     /// The weights to sample by: SIMP's `simp` or the given ones, zeroed outside the areas
     /// sampling is restricted to and renormalised.
     pub fn weights(&self, simp: &[f64; N_AREAS]) -> [f64; N_AREAS] {
@@ -104,19 +119,19 @@ impl WhatIf {
         v
     }
 
-    /// Area `a` as its motion model is forced: a forced yield or pass takes the observed
-    /// vehicles of the area of that model with the same reference (the paper's areas come in
-    /// yield/pass pairs around one reference vehicle).
-    pub fn area(&self, areas: &[InsertionArea; N_AREAS], a: usize) -> (InsertionArea, MotionModel) {
-        let own = areas[a].area.model();
-        match self.model[a] {
-            Some(m) if m != own => {
-                let mut area = areas[a].clone();
-                area.observed = areas[a ^ 1].observed;
-                (area, m)
+    /// Each area's motion model: its own or the forced one. An area whose model is forced to
+    /// the other one takes the observed vehicles of its pair (the paper's areas come in
+    /// yield/pass pairs around one reference vehicle: 1/2 and 3/4).
+    pub fn force_models(&self, areas: &mut [InsertionArea; N_AREAS]) -> [MotionModel; N_AREAS] {
+        let own = areas.each_ref().map(|a| a.area.model());
+        let observed = areas.each_ref().map(|a| a.observed);
+        std::array::from_fn(|a| match self.model[a] {
+            Some(m) if m != own[a] => {
+                areas[a].observed = observed[a ^ 1];
+                m
             }
-            _ => (areas[a].clone(), own),
-        }
+            _ => own[a],
+        })
     }
 }
 
