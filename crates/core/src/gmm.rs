@@ -2,7 +2,7 @@
 //! conditionals, with sampling. Component parameters follow the paper's eq. 1.
 
 use nalgebra::{Matrix2, Vector2};
-use rand::Rng;
+use rand::RngExt;
 use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
@@ -244,7 +244,7 @@ impl Gmm2 {
     }
 
     /// Draws one (y_s, y_t).
-    pub fn sample<R: Rng + ?Sized>(&self, rng: &mut R) -> (f64, f64) {
+    pub fn sample<R: RngExt + ?Sized>(&self, rng: &mut R) -> (f64, f64) {
         let c = &self.components[pick(rng, self.components.iter().map(|c| c.alpha))];
         let z1: f64 = rng.sample(StandardNormal);
         let z2: f64 = rng.sample(StandardNormal);
@@ -255,7 +255,7 @@ impl Gmm2 {
 }
 
 /// Index drawn with probability proportional to `weights`.
-fn pick<R: Rng + ?Sized>(rng: &mut R, weights: impl Iterator<Item = f64> + Clone) -> usize {
+fn pick<R: RngExt + ?Sized>(rng: &mut R, weights: impl Iterator<Item = f64> + Clone) -> usize {
     let total: f64 = weights.clone().sum();
     let mut u = rng.random::<f64>() * total;
     let mut last = 0;
@@ -341,7 +341,7 @@ impl Gmm1 {
     }
 
     /// Draws one value.
-    pub fn sample<R: Rng + ?Sized>(&self, rng: &mut R) -> f64 {
+    pub fn sample<R: RngExt + ?Sized>(&self, rng: &mut R) -> f64 {
         let c = &self.components[pick(rng, self.components.iter().map(|c| c.alpha))];
         c.mu + c.sigma * rng.sample::<f64, _>(StandardNormal)
     }

@@ -25,7 +25,7 @@ use crate::features::{
 use crate::gmm::{Gmm1, Gmm2};
 use crate::kinematics::{self, Footprints, Limits};
 use crate::scene::{DEFAULT_LENGTH_M, DEFAULT_WIDTH_M};
-use rand::{Rng, SeedableRng};
+use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};

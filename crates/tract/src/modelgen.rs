@@ -6,7 +6,7 @@
 //! These models are *untrained*: their manifest says `"trained": false`.
 
 use prost::Message;
-use rand::{Rng, SeedableRng};
+use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use scenecast_core::areas::{Area, MotionModel, N_AREAS};
 use scenecast_core::error::{Error, Result};
