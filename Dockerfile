@@ -11,6 +11,8 @@ COPY Cargo.toml Cargo.lock openapi.yaml ./
 COPY src ./src
 COPY crates ./crates
 COPY benches ./benches
+# The viewer page (GET /viewer) builds the example scenes in.
+COPY examples ./examples
 RUN cargo build --release --locked --bin scenecast \
  && strip target/release/scenecast
 

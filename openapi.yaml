@@ -90,6 +90,15 @@ paths:
         '415': { $ref: '#/components/responses/Error' }
         '422': { $ref: '#/components/responses/Error' }
         '503': { $ref: '#/components/responses/Unavailable' }
+  /viewer:
+    get:
+      summary: 'A page for people: load or paste a scene (the examples are built in), post it, and see the road, the vehicles, each target''s areas by weight, the sampled trajectories, TTLC densities and redraws. Self-contained: nothing is loaded from outside this server.'
+      responses:
+        '200':
+          description: The viewer page.
+          content:
+            text/html:
+              schema: { type: string }
   /healthz:
     get:
       summary: Liveness; 200 as long as the process serves HTTP.

@@ -105,6 +105,9 @@ async fn responses_match_the_spec_and_every_documented_status_is_exercised() {
     let (status, text) = s.get("/openapi.yaml").await;
     assert_eq!(parse_yaml(&text), spec);
     record("/openapi.yaml", "get", status, None);
+    let (status, text) = s.get("/viewer").await;
+    assert!(text.contains("<title>scenecast viewer</title>"));
+    record("/viewer", "get", status, None);
     s.stop().await.unwrap();
 
     // A token, a short body timeout: 401, 408 and 415.

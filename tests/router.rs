@@ -44,6 +44,27 @@ async fn ready_and_healthy_with_models_loaded() {
     );
 }
 
+/// The viewer is one page that needs nothing from elsewhere (its behaviour in a browser:
+/// tests/browser/, scripts/browser-test).
+#[tokio::test]
+async fn the_viewer_is_one_self_contained_page() {
+    let (status, headers, bytes) = service()
+        .send(Request::get("/viewer").body(Body::empty()).unwrap())
+        .await;
+    assert_eq!(status, 200);
+    assert_eq!(headers[header::CONTENT_TYPE], "text/html; charset=utf-8");
+    let csp = headers[header::CONTENT_SECURITY_POLICY].to_str().unwrap();
+    assert!(csp.starts_with("default-src 'none'") && csp.contains("connect-src 'self'"));
+    let page = String::from_utf8(bytes.to_vec()).unwrap();
+    // No address of another host (the SVG namespace is a name, not a fetch), and the examples
+    // are built in.
+    let addresses = page.replace("http://www.w3.org/2000/svg", "");
+    assert!(!addresses.contains("http://") && !addresses.contains("https://"));
+    assert!(!addresses.contains("src=") && !addresses.contains("<link"));
+    assert!(page.contains(r#""request16.json (16 targets)":{"#));
+    assert!(!page.contains("/*EXAMPLES*/"));
+}
+
 #[tokio::test]
 async fn the_same_seed_gives_the_same_prediction() {
     let body = json!({"scene": common::scene(), "targets": [1], "samples": 16, "seed": 9});
