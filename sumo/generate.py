@@ -23,10 +23,14 @@ import csv
 import json
 import os
 import random
+import re
+import shutil
 import subprocess
 import sys
 import tempfile
 import xml.etree.ElementTree as ET
+
+from progress import Progress
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 FT = 0.3048
@@ -79,6 +83,29 @@ def run(cmd, **kw):
     if r.returncode != 0:
         sys.exit(f"{cmd[0]} failed:\n{r.stdout}\n{r.stderr}")
     return r
+
+
+STEP = re.compile(rb"Step #(\d+(?:\.\d+)?)")
+
+
+def run_sumo(cmd, seconds):
+    """SUMO, with its step log (every 10 simulated seconds) shown as progress."""
+    with tempfile.TemporaryFile() as err, Progress("sumo", seconds, unit="sim s") as progress:
+        # stdbuf: SUMO would otherwise hold its step log in a pipe buffer until it exits.
+        unbuffered = ["stdbuf", "-o0"] if shutil.which("stdbuf") else []
+        with subprocess.Popen([*unbuffered, *cmd, "--step-log.period", "100"], stdout=subprocess.PIPE,
+                              stderr=err) as p:
+            pending = b""
+            for chunk in iter(lambda: p.stdout.read1(4096), b""):
+                *lines, pending = re.split(rb"[\r\n]", pending + chunk)
+                for line in lines:
+                    m = STEP.search(line)
+                    if m:
+                        progress.update_to(float(m.group(1)))
+        if p.returncode != 0:
+            err.seek(0)
+            sys.exit(f"sumo failed:\n{err.read().decode(errors='replace')}")
+        progress.update_to(seconds)
 
 
 def build_freeway_net(work, lanes, width, speed, ramps):
@@ -268,13 +295,13 @@ def main():
         coll = os.path.join(work, "collisions.xml")
         stats = os.path.join(work, "stats.xml")
         waves = write_waves(os.path.join(work, "waves.add.xml"), net, total) if args.scenario == "us101" else None
-        run(["sumo", "-n", net, "-r", routes, *(["-a", waves] if waves else []),
-             "--step-length", "0.1", "--lateral-resolution", "0.4",
-             "--seed", str(args.seed), "--begin", "0", "--end", str(total),
-             "--time-to-teleport", "-1", "--collision.action", "warn", "--collision-output", coll,
-             "--collision.mingap-factor", "0", "--statistic-output", stats,
-             "--fcd-output", fcd, "--fcd-output.acceleration", "true", "--device.fcd.begin", str(args.warmup),
-             "--no-step-log", "true", "--no-warnings", "true"])
+        run_sumo(["sumo", "-n", net, "-r", routes, *(["-a", waves] if waves else []),
+                  "--step-length", "0.1", "--lateral-resolution", "0.4",
+                  "--seed", str(args.seed), "--begin", "0", "--end", str(total),
+                  "--time-to-teleport", "-1", "--collision.action", "warn", "--collision-output", coll,
+                  "--collision.mingap-factor", "0", "--statistic-output", stats,
+                  "--fcd-output", fcd, "--fcd-output.acceleration", "true",
+                  "--device.fcd.begin", str(args.warmup), "--no-warnings", "true"], total)
         x0, x1, centres, widths = study_geometry(net)
         left_edge = centres[-1] + widths[-1] / 2
         # Markings left to right, in the NGSIM frame (Local_X from the left edge).
@@ -290,10 +317,14 @@ def main():
         ids = {}
         rows = {}
         n_lanes = len(centres)
+        recorded = total - args.warmup
+        convert = Progress("convert", recorded, unit="sim s")
         for _, el in ET.iterparse(fcd, events=("end",)):
             if el.tag != "timestep":
                 continue
             frame = round((float(el.get("time")) - args.warmup) * 10)
+            if frame % 100 == 0:
+                convert.update_to(frame / 10)
             for v in el.iter("vehicle"):
                 lane = v.get("lane", "")
                 vid = v.get("id")
@@ -309,6 +340,8 @@ def main():
                                                  float(v.get("acceleration", "0")),
                                                  n_lanes - int(lane.split("_")[1])))
             el.clear()
+        convert.update_to(recorded)
+        convert.__exit__(None, None, None)
     name = f"sumo_{args.scenario}_s{args.seed}"
     path = os.path.join(args.out, name + ".csv")
     with open(path, "w", newline="") as f:

@@ -227,3 +227,57 @@ fn calibrate_fits_held_out_folds_that_eval_applies() {
     let err = eval_with(&prep, &dir.path().join("report2"), &models).unwrap_err();
     assert!(err.contains("in none of its folds"), "{err}");
 }
+
+/// Off a terminal (CI, a pipe) the long phases report in a few plain lines, without the bar's
+/// carriage returns and escape codes (on a terminal they draw an indicatif bar instead).
+#[test]
+fn progress_off_a_terminal_is_a_few_plain_lines() {
+    let dir = tempfile::tempdir().unwrap();
+    let csv = fixture(dir.path());
+    let prep = dir.path().join("prep");
+    let o = Command::new(env!("CARGO_BIN_EXE_scenecast"))
+        .arg("prepare")
+        .arg(&csv)
+        .arg("--out")
+        .arg(&prep)
+        .output()
+        .expect("run scenecast prepare");
+    assert!(o.status.success());
+    let o2 = Command::new(env!("CARGO_BIN_EXE_scenecast"))
+        .args([
+            "eval",
+            "--split",
+            "all",
+            "--samples",
+            "4",
+            "--plot-events",
+            "0",
+        ])
+        .arg("--data")
+        .arg(&prep)
+        .arg("--models")
+        .arg(common::models_dir())
+        .arg("--out")
+        .arg(dir.path().join("report"))
+        .output()
+        .expect("run scenecast eval");
+    assert!(
+        o2.status.success(),
+        "{}",
+        String::from_utf8_lossy(&o2.stderr)
+    );
+    let log = String::from_utf8_lossy(&o.stderr) + String::from_utf8_lossy(&o2.stderr);
+    assert!(!log.contains('\r') && !log.contains('\x1b'), "{log}");
+    for phase in ["prepare", "label", "sample"] {
+        let lines: Vec<&str> = log
+            .lines()
+            .filter(|l| l.starts_with(&format!("{phase}: ")))
+            .collect();
+        assert!(
+            lines.last().is_some_and(|l| l.contains(": done, ")),
+            "{phase}: {lines:?}"
+        );
+        // At most one line per quarter and the end.
+        assert!(lines.len() <= 4, "{phase}: {lines:?}");
+    }
+}

@@ -18,10 +18,14 @@ pub struct Args {
 /// Runs the command.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let Args { recordings, out } = args;
+    let progress = scenecast::data::progress::Progress::new("highd", recordings.len() as u64);
     for r in &recordings {
+        progress.set_message(r);
         for f in scenecast::data::highd::convert(r, &out)? {
-            eprintln!("wrote {}", f.display());
+            progress.println(format!("wrote {}", f.display()));
         }
+        progress.inc(1);
     }
+    progress.finish();
     Ok(())
 }

@@ -27,7 +27,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     } = args;
     use scenecast::data::{events::Traffic, stats};
     let mut traffics = Vec::new();
+    let progress = scenecast::data::progress::Progress::new("stats", inputs.len() as u64);
     for i in &inputs {
+        progress.set_message(i);
         let road = scenecast::data::road::read(&scenecast::data::road::beside(i))?;
         let tracks = scenecast::data::ngsim::read(i)?;
         let parts = match window_s {
@@ -43,7 +45,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         for part in parts {
             traffics.push(Traffic::new(road.clone(), &part, &Default::default()));
         }
+        progress.inc(1);
     }
+    progress.finish();
     println!(
         "{}",
         serde_json::to_string_pretty(&scenecast::data::stats::stats(&traffics))?

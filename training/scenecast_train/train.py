@@ -10,10 +10,12 @@ import datetime
 import json
 import math
 import os
+import sys
 import time
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from . import data, finetune
 from .ranges import feature_ranges
@@ -71,7 +73,11 @@ def fit(name, step_fn, eval_fn, params, n_train, args, rng, max_epochs, weight_d
     for epoch in range(1, max_epochs + 1):
         t0 = time.time()
         total, count = 0.0, 0
-        for b in (batch_fn(rng) if batch_fn else batches(n_train, args.batch, rng)):
+        epoch_batches = batch_fn(rng) if batch_fn else batches(n_train, args.batch, rng)
+        # A bar over the epoch's batches on a terminal; the per-epoch line below is the log.
+        for b in tqdm(epoch_batches, desc=f"[{name}] epoch {epoch}", unit="batch", leave=False,
+                      total=None if batch_fn else math.ceil(n_train / args.batch),
+                      disable=not sys.stderr.isatty()):
             opt.zero_grad()
             loss = step_fn(b)
             loss.backward()

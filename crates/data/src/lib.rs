@@ -5,11 +5,13 @@
 //! histories with the same filter) smooths every track, `events` cuts lane-change and lane-keep events and labels them with the same
 //! `areas` and `features` code the server runs, `prepare` writes the arrays, the split and the
 //! summary, and `stats` computes the traffic statistics used to calibrate simulated traffic.
+//! `progress` shows how far the long commands are.
 
 pub use scenecast_core::ekf;
 pub mod events;
 pub mod highd;
 pub mod ngsim;
 pub mod prepare;
+pub mod progress;
 pub mod road;
 pub mod stats;

@@ -25,6 +25,8 @@ use scenecast_core::error::{Error, Result};
 use scenecast_core::features::{self, N_SIMP_FEATURES, SCHEMA_VERSION, SIMP_FEATURES, StateLayout};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
+
+use crate::progress::Progress;
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
@@ -316,9 +318,22 @@ pub fn prepare(
         });
     }
     let mut g = Gathered::default();
-    for input in inputs {
-        g.add_source(input, road_override, opts)?;
+    // Progress in input bytes: each file counts its size, spread over its events.
+    let sizes: Vec<u64> = inputs
+        .iter()
+        .map(|p| std::fs::metadata(p).map(|m| m.len()).unwrap_or(0))
+        .collect();
+    let progress = Progress::bytes("prepare", sizes.iter().sum());
+    let mut done = 0;
+    for (input, &size) in inputs.iter().zip(&sizes) {
+        progress.set_message(input);
+        g.add_source(input, road_override, opts, &|f| {
+            progress.set_position(done + (size as f64 * f) as u64)
+        })?;
+        done += size;
+        progress.set_position(done);
     }
+    progress.finish();
     let mut hasher = Sha256::new();
     let mut simp_rows = BTreeMap::new();
     let mut cvae_rows = BTreeMap::new();
@@ -352,6 +367,7 @@ impl Gathered {
         input: &Path,
         road_override: Option<&Path>,
         opts: &PrepareOptions,
+        progress: &dyn Fn(f64),
     ) -> Result<()> {
         let road_path = road_override
             .map(Path::to_path_buf)
@@ -361,7 +377,10 @@ impl Gathered {
         let traffic = Traffic::new(road, &tracks, &opts.ekf);
         let src = input.display().to_string();
         let evs = events::events(&traffic);
-        for ev in &evs {
+        // Reading and filtering take about half of a file's time, its events the rest.
+        progress(0.5);
+        for (i, ev) in evs.iter().enumerate() {
+            progress(0.5 + 0.5 * i as f64 / evs.len() as f64);
             let split = if is_test(input, ev.vehicle, opts) {
                 Split::Test
             } else {

@@ -14,6 +14,7 @@ use scenecast_core::simp::SimpOutput;
 use scenecast_core::simp_calibration::{
     self, CalibrationSpec, FitRow, FoldCalibration, SimpCalibration,
 };
+use scenecast_data::progress::Progress;
 use serde::Deserialize;
 use std::collections::BTreeSet;
 use std::path::Path;
@@ -105,6 +106,7 @@ pub fn calibrate(
         })
         .collect();
     let k = folds.folds.len();
+    let progress = Progress::new("calibrate", k as u64 + 1);
     let fits: Vec<SimpCalibration> = (0..=k)
         .into_par_iter()
         .map(|held| {
@@ -115,9 +117,12 @@ pub fn calibrate(
                 .filter(|(_, f)| **f != held)
                 .map(|(r, _)| r)
                 .collect();
-            simp_calibration::fit(&train, linear)
+            let fit = simp_calibration::fit(&train, linear);
+            progress.inc(1);
+            fit
         })
         .collect();
+    progress.finish();
     let fold_rows: Vec<usize> = (0..k)
         .map(|f| row_fold.iter().filter(|&&x| x == f).count())
         .collect();

@@ -17,6 +17,7 @@ use scenecast_core::simp_calibration::{RawSimp, SimpCalibration};
 use scenecast_data::ekf::Estimators;
 use scenecast_data::events::{self, Event, EventKind, Inputs, Labelled, Traffic};
 use scenecast_data::prepare::{EventInfo, Split, Summary};
+use scenecast_data::progress::Progress;
 use scenecast_data::{ngsim, road};
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -127,10 +128,16 @@ pub(crate) fn label_prepared(prepared: &Path, split: SplitFilter) -> Result<Labe
     // Every frame is labelled once, in parallel over events: each is a SIMP row, and the
     // frames h before the event end are also the cases (which keep the index of their row,
     // for SIMP's output).
+    let progress = Progress::new("label", selected.len() as u64);
     let labelled: Vec<EventLabels> = selected
         .par_iter()
-        .map(|(e, ev)| label_event(&traffics[&e.source], &e.source, ev))
+        .map(|(e, ev)| {
+            let labels = label_event(&traffics[&e.source], &e.source, ev);
+            progress.inc(1);
+            labels
+        })
         .collect();
+    progress.finish();
     let mut simp_rows = Vec::new();
     let mut cases = Vec::new();
     let mut case_row = Vec::new();

@@ -17,6 +17,7 @@ use scenecast_core::error::Result;
 use scenecast_core::models::ModelSet;
 use scenecast_core::sampler::{self, AreaSamples, AreaTask, DT, SamplerOptions};
 use scenecast_core::simp::SimpOutput;
+use scenecast_data::progress::Progress;
 use std::collections::BTreeMap;
 
 /// Every cell of one model row against min(constant velocity, constant acceleration).
@@ -96,6 +97,7 @@ pub(crate) fn model_cells(
             _ => groups.push(vec![(i, r)]),
         }
     }
+    let progress = Progress::new("sample", tasks.len() as u64);
     let sampled: Vec<Result<Vec<Scored>>> = groups
         .par_iter()
         .map(|g| {
@@ -124,12 +126,14 @@ pub(crate) fn model_cells(
                 .collect();
             let out =
                 sampler::sample_group(&area_tasks, decoders, &opts.sampler, &Cancel::never())?;
+            progress.inc(g.len() as u64);
             Ok(g.iter()
                 .zip(out)
                 .map(|(&(i, r), s)| ((i, r), score_case(&cases[i], &s, opts)))
                 .collect())
         })
         .collect();
+    progress.finish();
     let mut model_cells: BTreeMap<(Row, usize), ModelCell> = BTreeMap::new();
     for g in sampled {
         for ((i, r), cell) in g? {
