@@ -28,7 +28,7 @@ fn check(spec: &Value, pointer: &str, instance: &Value) {
         jsonschema::draft202012::new(&root).unwrap_or_else(|e| panic!("bad schema {pointer}: {e}"));
     let errors: Vec<String> = v
         .iter_errors(instance)
-        .map(|e| format!("{} at {}", e, e.instance_path))
+        .map(|e| format!("{} at {}", e, e.instance_path()))
         .collect();
     assert!(errors.is_empty(), "{pointer}: {errors:?}\n{instance}");
 }
