@@ -47,4 +47,8 @@ for _ in $(seq 1 100); do
   sleep 0.1
 done
 chroot "$M" env SCENECAST_PORT=$PORT /usr/local/bin/scenecast healthcheck && echo "image serves /readyz: ready"
+# The viewer (its examples are built in) and a prediction, from the host.
+curl -sf "http://127.0.0.1:$PORT/viewer" | grep -q '<title>scenecast viewer</title>' && echo "image serves /viewer"
+curl -sf "http://127.0.0.1:$PORT/predict" -H 'content-type: application/json' -d @examples/request.json \
+  | grep -q '"predictions"' && echo "image answers POST /predict"
 kill -TERM $PID; wait $PID || true
