@@ -341,7 +341,7 @@ def main():
                                                  n_lanes - int(lane.split("_")[1])))
             el.clear()
         convert.update_to(recorded)
-        convert.__exit__(None, None, None)
+        convert.close()
     name = f"sumo_{args.scenario}_s{args.seed}"
     path = os.path.join(args.out, name + ".csv")
     with open(path, "w", newline="") as f:

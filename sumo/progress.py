@@ -8,7 +8,7 @@ from tqdm import tqdm
 
 
 class Progress:
-    """`with Progress("sumo", total, unit="s") as p: p.update_to(done)`."""
+    """`with Progress("sumo", total, unit="s") as p: p.update_to(done)`, or `close()` at the end."""
 
     def __init__(self, label, total, unit="it"):
         self.label, self.total, self.unit = label, total, unit
@@ -21,10 +21,17 @@ class Progress:
     def __enter__(self):
         return self
 
-    def __exit__(self, *exc):
+    def __exit__(self, kind, *_):
+        if kind is None:
+            self.close()
+        elif self.bar is not None:
+            self.bar.close()
+
+    def close(self):
+        """Ends the phase: the bar's last state, or a last plain line."""
         if self.bar is not None:
             self.bar.close()
-        elif exc[0] is None:
+        else:
             print(f"{self.label}: done, {self.total:g} {self.unit} in {time.time() - self.start:.1f} s",
                   file=sys.stderr, flush=True)
 

@@ -22,9 +22,9 @@ fn eval(prep: &Path, out: &Path) -> Value {
     eval_with(prep, out, &common::models_dir()).expect("eval")
 }
 
-/// `scenecast eval` with the models in `models`: the report, or the error it printed.
-fn eval_with(prep: &Path, out: &Path, models: &Path) -> Result<Value, String> {
-    let o = Command::new(env!("CARGO_BIN_EXE_scenecast"))
+/// Runs `scenecast eval` (every event, 16 samples, 2 event figures) with the models in `models`.
+fn run_eval(prep: &Path, out: &Path, models: &Path) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_scenecast"))
         .args([
             "eval",
             "--split",
@@ -41,7 +41,12 @@ fn eval_with(prep: &Path, out: &Path, models: &Path) -> Result<Value, String> {
         .arg("--out")
         .arg(out)
         .output()
-        .expect("run scenecast eval");
+        .expect("run scenecast eval")
+}
+
+/// `scenecast eval` with the models in `models`: the report, or the error it printed.
+fn eval_with(prep: &Path, out: &Path, models: &Path) -> Result<Value, String> {
+    let o = run_eval(prep, out, models);
     if !o.status.success() {
         return Err(String::from_utf8_lossy(&o.stderr).into_owned());
     }
@@ -243,24 +248,7 @@ fn progress_off_a_terminal_is_a_few_plain_lines() {
         .output()
         .expect("run scenecast prepare");
     assert!(o.status.success());
-    let o2 = Command::new(env!("CARGO_BIN_EXE_scenecast"))
-        .args([
-            "eval",
-            "--split",
-            "all",
-            "--samples",
-            "4",
-            "--plot-events",
-            "0",
-        ])
-        .arg("--data")
-        .arg(&prep)
-        .arg("--models")
-        .arg(common::models_dir())
-        .arg("--out")
-        .arg(dir.path().join("report"))
-        .output()
-        .expect("run scenecast eval");
+    let o2 = run_eval(&prep, &dir.path().join("report"), &common::models_dir());
     assert!(
         o2.status.success(),
         "{}",

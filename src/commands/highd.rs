@@ -20,7 +20,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let Args { recordings, out } = args;
     let progress = scenecast::data::progress::Progress::new("highd", recordings.len() as u64);
     for r in &recordings {
-        progress.set_message(r);
+        progress.set_file(r);
         for f in scenecast::data::highd::convert(r, &out)? {
             progress.println(format!("wrote {}", f.display()));
         }

@@ -29,7 +29,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut traffics = Vec::new();
     let progress = scenecast::data::progress::Progress::new("stats", inputs.len() as u64);
     for i in &inputs {
-        progress.set_message(i);
+        progress.set_file(i);
         let road = scenecast::data::road::read(&scenecast::data::road::beside(i))?;
         let tracks = scenecast::data::ngsim::read(i)?;
         let parts = match window_s {

@@ -326,9 +326,9 @@ pub fn prepare(
     let progress = Progress::bytes("prepare", sizes.iter().sum());
     let mut done = 0;
     for (input, &size) in inputs.iter().zip(&sizes) {
-        progress.set_message(input);
+        progress.set_file(input);
         g.add_source(input, road_override, opts, &|f| {
-            progress.set_position(done + (size as f64 * f) as u64)
+            progress.set_position(done + (size as f64 * f).round() as u64)
         })?;
         done += size;
         progress.set_position(done);

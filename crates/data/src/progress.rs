@@ -6,7 +6,6 @@
 
 use std::io::IsTerminal;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::time::Instant;
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
@@ -18,15 +17,12 @@ const ITEMS: &str = "{prefix:>9} [{bar:30}] {pos}/{len} ({per_sec}, ETA {eta}) {
 const BYTES: &str =
     "{prefix:>9} [{bar:30}] {bytes}/{total_bytes} ({bytes_per_sec}, ETA {eta}) {wide_msg}";
 
-/// One phase of work with a known total (items, events, bytes).
+/// One phase of work with a known total (items, events, bytes). Its label, total, start and
+/// whether it draws are the bar's own (prefix, length, elapsed, hidden off a terminal).
 pub struct Progress {
     bar: ProgressBar,
-    label: String,
-    total: u64,
     /// The quarter (0..LINES) the last plain line reported; unused on a terminal.
     reported: AtomicU64,
-    start: Instant,
-    terminal: bool,
 }
 
 impl Progress {
@@ -54,12 +50,13 @@ impl Progress {
         bar.set_prefix(label.to_string());
         Progress {
             bar,
-            label: label.to_string(),
-            total,
             reported: AtomicU64::new(0),
-            start: Instant::now(),
-            terminal,
         }
+    }
+
+    /// Off a terminal the bar is hidden and the phase prints plain lines.
+    fn plain(&self) -> bool {
+        self.bar.is_hidden()
     }
 
     /// Advances by `n` units.
@@ -74,55 +71,58 @@ impl Progress {
         self.report(pos);
     }
 
-    /// What the phase is on now, shown beside the bar: a path shows as its file name.
-    pub fn set_message(&self, msg: impl AsRef<std::path::Path>) {
-        if self.terminal {
-            let p = msg.as_ref();
-            let name = p.file_name().unwrap_or(p.as_os_str());
+    /// The file the phase is on now, shown beside the bar by its name.
+    pub fn set_file(&self, path: &std::path::Path) {
+        if !self.plain() {
+            let name = path.file_name().unwrap_or(path.as_os_str());
             self.bar.set_message(name.to_string_lossy().into_owned());
         }
     }
 
     /// A line of output above the bar (or plain, off a terminal).
     pub fn println(&self, line: impl AsRef<str>) {
-        if self.terminal {
-            self.bar.println(line);
-        } else {
+        if self.plain() {
             eprintln!("{}", line.as_ref());
+        } else {
+            self.bar.println(line);
         }
     }
 
     /// Ends the phase: the bar stays with its final count, or a last plain line.
     pub fn finish(self) {
-        if self.terminal {
-            self.bar.finish();
-        } else {
+        if self.plain() {
             eprintln!(
                 "{}: done, {} in {:.1} s",
-                self.label,
-                self.total,
-                self.start.elapsed().as_secs_f64()
+                self.bar.prefix(),
+                self.total(),
+                self.bar.elapsed().as_secs_f64()
             );
+        } else {
+            self.bar.finish();
         }
+    }
+
+    fn total(&self) -> u64 {
+        self.bar.length().unwrap_or(0)
     }
 
     /// A plain line each time the work crosses another quarter (once per quarter, whichever
     /// thread gets there first).
     fn report(&self, pos: u64) {
-        if self.terminal || self.total == 0 {
+        let total = self.total();
+        if !self.plain() || total == 0 {
             return;
         }
-        let quarter = (pos.min(self.total) * LINES / self.total).min(LINES - 1);
+        let quarter = (pos.min(total) * LINES / total).min(LINES - 1);
         let seen = self.reported.fetch_max(quarter, Ordering::Relaxed);
         if quarter > seen {
-            let elapsed = self.start.elapsed().as_secs_f64();
-            let done = pos as f64 / self.total as f64;
+            let elapsed = self.bar.elapsed().as_secs_f64();
+            let done = pos as f64 / total as f64;
             let eta = elapsed * (1.0 - done) / done.max(1e-9);
             eprintln!(
-                "{}: {:.0} % ({pos}/{}), {elapsed:.1} s elapsed, ETA {eta:.0} s",
-                self.label,
+                "{}: {:.0} % ({pos}/{total}), {elapsed:.1} s elapsed, ETA {eta:.0} s",
+                self.bar.prefix(),
                 done * 100.0,
-                self.total
             );
         }
     }
