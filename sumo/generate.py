@@ -16,7 +16,8 @@ writes <out>/sumo_<scenario>_s<seed>.csv (NGSIM columns, feet) and .road.json be
   auxiliary lane along the section (merging and exiting traffic, 10 % each).
 SUMO runs the sublane model (lane changes are continuous in time) at 0.1 s steps with
 heterogeneous drivers. Teleports are disabled; vehicles
-involved in a collision are dropped from the output (and counted).
+involved in a collision are dropped from the output (and counted). `--wander` adds a lateral
+wander inside the lane to lane-keeping drivers, as real drivers have (sumo/wander.py).
 """
 import argparse
 import csv
@@ -31,6 +32,7 @@ import tempfile
 import xml.etree.ElementTree as ET
 
 from progress import Progress
+import wander
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 FT = 0.3048
@@ -274,6 +276,9 @@ def main():
     ap.add_argument("--ramps", action="store_true",
                     help="freeway: an on-ramp and an off-ramp joined by an auxiliary lane along the section")
     ap.add_argument("--params", help="us101: JSON overrides of the scenario's parameters (calibration)")
+    ap.add_argument("--wander", action="store_true",
+                    help="add the lane-keeping drivers' lateral wander of sumo/wander.py (measured, not used for "
+                         "the bundled models: docs/calibration.md)")
     args = ap.parse_args()
     if args.params:
         if args.scenario != "us101":
@@ -359,6 +364,7 @@ def main():
         json.dump({"lane_markings_ft": [round(m / FT, 3) for m in marks],
                    "source": f"SUMO {name}: sumo/generate.py --minutes {args.minutes} --seed {args.seed}"
                              + (f" --params '{args.params}'" if args.params else "")
+                             + (" --wander" if args.wander else "")
                              + ("" if args.scenario == "us101" else
                                 f" --scenario {args.scenario} --lanes {args.lanes} --lane-width {args.lane_width}"
                                 f" --speed-limit {args.speed_limit} --demand {args.demand}"
@@ -367,6 +373,8 @@ def main():
                             else f"Straight road; lane {n_lanes} is the auxiliary lane (on-ramp to off-ramp)."
                             if args.ramps else "Straight road, no ramps.",
                    "collided_vehicles_dropped": len(collided), "teleports": teleports}, f, indent=1)
+    if args.wander:
+        wander.apply_file(path, args.seed)
     print(f"{path}: {len(rows)} vehicles, {sum(len(r) for r in rows.values())} rows; "
           f"{len(collided)} collided vehicles dropped, {teleports} teleports")
 

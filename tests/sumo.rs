@@ -135,3 +135,77 @@ fn freeway_ramps_add_an_auxiliary_lane_that_traffic_enters_and_leaves() {
         .count();
     assert!(changed >= 3, "{changed} vehicles between lanes 5 and 6");
 }
+
+/// The lane (1 = leftmost) a lateral position is in, from the markings (m).
+fn lane_of(x: f64, marks: &[f64]) -> usize {
+    marks.iter().filter(|&&m| m < x).count()
+}
+
+#[test]
+fn lateral_wander_moves_keepers_inside_their_lane_only() {
+    let plain = generate(&["--seed", "3"]);
+    let wandered = generate(&["--seed", "3", "--wander"]);
+    // generate.py --wander is sumo/wander.py applied to SUMO's file: the same bytes.
+    let copy = tempfile::tempdir().unwrap();
+    for f in ["sumo_us101_s3.csv", "sumo_us101_s3.road.json"] {
+        std::fs::copy(plain.path().join(f), copy.path().join(f)).unwrap();
+    }
+    let out = Command::new("python3")
+        .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/sumo/wander.py"))
+        .arg(copy.path().join("sumo_us101_s3.csv"))
+        .args(["--seed", "3"])
+        .output()
+        .expect("python3");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let read = |d: &std::path::Path| std::fs::read(d.join("sumo_us101_s3.csv")).unwrap();
+    assert_eq!(read(copy.path()), read(wandered.path()));
+
+    let road: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(plain.path().join("sumo_us101_s3.road.json")).unwrap(),
+    )
+    .unwrap();
+    let marks: Vec<f64> = road["lane_markings_ft"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|m| m.as_f64().unwrap() * scenecast::data::ngsim::FT)
+        .collect();
+    let a = scenecast::data::ngsim::read(&plain.path().join("sumo_us101_s3.csv")).unwrap();
+    let b = scenecast::data::ngsim::read(&wandered.path().join("sumo_us101_s3.csv")).unwrap();
+    assert_eq!(a.len(), b.len());
+    let (mut moved, mut rows, mut still_plain, mut still_wandered) = (0, 0, 0, 0);
+    for (ta, tb) in a.iter().zip(&b) {
+        assert_eq!(ta.rows.len(), tb.rows.len());
+        for (ra, rb) in ta.rows.iter().zip(&tb.rows) {
+            assert_eq!(
+                (ra.frame, ra.y),
+                (rb.frame, rb.y),
+                "only lateral positions change"
+            );
+            // Never across a mark: every row stays in the lane SUMO put it in.
+            assert_eq!(
+                lane_of(ra.x, &marks),
+                lane_of(rb.x, &marks),
+                "vehicle {}",
+                ra.vehicle
+            );
+            assert!((ra.x - rb.x).abs() < 1.5, "{} m of wander", ra.x - rb.x);
+            moved += ((ra.x - rb.x).abs() > 0.02) as usize;
+            rows += 1;
+        }
+        // Drivers that SUMO holds still sideways (lateral step under 1 mm/0.1 s) now move.
+        for (wa, wb) in ta.rows.windows(2).zip(tb.rows.windows(2)) {
+            still_plain += ((wa[1].x - wa[0].x).abs() < 1e-3) as usize;
+            still_wandered += ((wb[1].x - wb[0].x).abs() < 1e-3) as usize;
+        }
+    }
+    assert!(moved * 2 > rows, "{moved} of {rows} rows moved");
+    assert!(
+        still_wandered * 4 < still_plain,
+        "rows without lateral motion: {still_plain} plain, {still_wandered} wandered"
+    );
+}

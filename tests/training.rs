@@ -165,3 +165,37 @@ fn fine_tuning_starts_from_the_bundled_simp_and_keeps_its_decoders() {
         .sum();
     assert_eq!(held, fb_rows);
 }
+
+/// SIMP's area weights, against hand-computed values: fit-row counts [10, 0, 0, 10, 80].
+#[test]
+fn area_weights_balance_uniformly_or_to_the_road() {
+    let script = "from scenecast_train.train import area_weights\n\
+                  print(area_weights([10, 0, 0, 10, 80]).tolist())\n\
+                  print(area_weights([10, 0, 0, 10, 80], keep_share=0.9).tolist())\n";
+    let out = Command::new("python3")
+        .args(["-c", script])
+        .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/training"))
+        .output()
+        .expect("python3");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    let rows: Vec<Vec<f64>> = text
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    // Uniform: each present area gets a third of the weight of 100 rows.
+    // Road balance: keep 0.9 of it (80 rows at 1.125), the 20 lane-change rows 0.1 (0.5 each).
+    let expected = [
+        [100.0 / 30.0, 0.0, 0.0, 100.0 / 30.0, 100.0 / 240.0],
+        [0.5, 0.5, 0.5, 0.5, 1.125],
+    ];
+    for (got, want) in rows.iter().zip(&expected) {
+        for (g, w) in got.iter().zip(want) {
+            assert!((g - w).abs() < 1e-12, "{got:?} against {want:?}");
+        }
+    }
+}

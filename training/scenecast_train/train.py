@@ -22,6 +22,7 @@ from .ranges import feature_ranges
 from .models import N_AREAS, RAW, Cvae, DecoderExport, Simp, SimpExport, cvae_loss, simp_loss
 
 LATENT = 3
+KEEP = 4  # index of the keep area
 # What the four action columns are in each state layout (crates/core/src/features.rs, docs/motion-models.md):
 # the lateral layout mirrors lateral quantities into the direction of the move.
 ACTION_COLUMNS = {
@@ -126,6 +127,20 @@ def t(x, dtype=torch.float32):
     return torch.as_tensor(x, dtype=dtype)
 
 
+def area_weights(counts, keep_share=None):
+    """Loss weight of a row of each area, from the fit rows' counts per area, scaled to mean 1
+    over those rows: the inverse frequency (every area the same total weight), or with
+    `keep_share` the road's balance, keep rows weighted to that share of the total and the
+    lane-change areas in their own proportions."""
+    counts = np.asarray(counts, dtype=np.float64)
+    if keep_share is None:
+        w = np.where(counts > 0, 1.0 / np.maximum(counts, 1.0), 0.0)
+    else:
+        w = np.full(N_AREAS, (1.0 - keep_share) / max(counts[:KEEP].sum(), 1.0))
+        w[KEEP] = keep_share / max(counts[KEEP], 1.0)
+    return w * counts.sum() / max((w * counts).sum(), 1e-12)
+
+
 def train_simp(root, args, rng):
     """SIMP trained and exported; returns the export, its training record, the held-out rows and
     the training rows' features (their ranges go into the manifest)."""
@@ -152,12 +167,11 @@ def train_simp(root, args, rng):
     log(f"[simp] {len(fi)} fit rows, {len(vi)} validation rows; W1 = {w1}, W2 = {w2:.3f}")
 
     # Area balance (measured in docs/simp-calibration.md): `weights` scales each row's loss by
-    # the inverse frequency of its area among the fit rows (mean 1), `sampling` draws every
-    # batch with probabilities in that proportion instead; validation stays unweighted.
+    # the inverse frequency of its area among the fit rows (mean 1), or with --keep-share by the
+    # road's balance; `sampling` draws every batch with probabilities in that proportion
+    # instead; validation stays unweighted.
     counts = np.bincount(tr["area"][fi], minlength=N_AREAS).astype(np.float64)
-    inv = np.where(counts > 0, 1.0 / np.maximum(counts, 1.0), 0.0)
-    row_w = inv[tr["area"]]
-    row_w = row_w / row_w[fi].mean()
+    row_w = area_weights(counts, args.keep_share)[tr["area"]]
     W = t(row_w)
     weighted = args.area_balance == "weights"
 
@@ -277,6 +291,9 @@ def main():
     ap.add_argument("--simp-weight-decay", type=float, default=0.0)
     ap.add_argument("--area-balance", choices=["none", "weights", "sampling"], default="none",
                     help="SIMP: weight rows, or sample batches, by the inverse frequency of their area")
+    ap.add_argument("--keep-share", type=float, metavar="S",
+                    help="with --area-balance weights|sampling: keep rows get share S of the weight (the road's "
+                         "balance, e.g. 0.92 on the real US-101 windows) instead of a uniform balance")
     ap.add_argument("--max-steps", type=int, default=0, help="stop each model after this many steps (tests)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--paper-state", action=argparse.BooleanOptionalAction, default=True,
