@@ -24,6 +24,16 @@ fn eval(prep: &Path, out: &Path) -> Value {
 
 /// Runs `scenecast eval` (every event, 16 samples, 2 event figures) with the models in `models`.
 fn run_eval(prep: &Path, out: &Path, models: &Path) -> std::process::Output {
+    run_eval_with_args(prep, out, models, &[])
+}
+
+/// `run_eval` with more arguments.
+fn run_eval_with_args(
+    prep: &Path,
+    out: &Path,
+    models: &Path,
+    extra: &[&str],
+) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_scenecast"))
         .args([
             "eval",
@@ -40,6 +50,7 @@ fn run_eval(prep: &Path, out: &Path, models: &Path) -> std::process::Output {
         .arg(models)
         .arg("--out")
         .arg(out)
+        .args(extra)
         .output()
         .expect("run scenecast eval")
 }
@@ -268,4 +279,55 @@ fn progress_off_a_terminal_is_a_few_plain_lines() {
         // At most one line per quarter and the end.
         assert!(lines.len() <= 4, "{phase}: {lines:?}");
     }
+}
+
+/// The diagnostic `--ttlc-from-truth`: Table I's lane-change samples take T from the truth, so
+/// their errors change, while keep (no T) and the served section (drawn from SIMP) stay as they
+/// are; the report says which T it used. A T that is not a number is refused.
+#[test]
+fn ttlc_from_truth_changes_only_the_lane_change_rows_of_table_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let csv = fixture(dir.path());
+    let prep = dir.path().join("prep");
+    scenecast::data::prepare::prepare(&[csv], None, &prep, &Default::default()).unwrap();
+    let models = common::models_dir();
+    let drawn = eval(&prep, &dir.path().join("drawn"));
+    let out = dir.path().join("truth");
+    let o = run_eval_with_args(&prep, &out, &models, &["--ttlc-from-truth", "-0.5"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let truth: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(drawn["ttlc_from_truth"], Value::Null);
+    assert_eq!(truth["ttlc_from_truth"].as_f64(), Some(-0.5));
+    assert_eq!(drawn["models"]["keep"], truth["models"]["keep"]);
+    assert_eq!(drawn["served"], truth["served"]);
+    let lateral = |r: &Value, row: &str| -> Vec<Option<f64>> {
+        r["models"][row]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|c| rmse(c, "lateral_pred"))
+            .collect()
+    };
+    let mut compared = 0;
+    for row in ["yield", "pass"] {
+        let (a, b) = (lateral(&drawn, row), lateral(&truth, row));
+        if a.iter().all(Option::is_none) {
+            continue;
+        }
+        assert_ne!(a, b, "{row}: T from the truth changed nothing");
+        compared += 1;
+    }
+    assert!(compared > 0, "the fixture has lane-change cases");
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("fixed to the true time to the crossing -0.5 s"));
+
+    let bad = run_eval_with_args(
+        &prep,
+        &dir.path().join("bad"),
+        &models,
+        &["--ttlc-from-truth", "NaN"],
+    );
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("--ttlc-from-truth"));
 }

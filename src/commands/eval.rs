@@ -33,6 +33,10 @@ pub struct Args {
     /// Report title.
     #[arg(long, default_value = "held-out events")]
     pub title: String,
+    /// Diagnostic: Table I's lane-change samples take T = the true time to the crossing plus
+    /// this offset (s) instead of drawing it from SIMP (docs/motion-models.md, "What limits 4 s")
+    #[arg(long, value_name = "OFFSET_S", allow_hyphen_values = true)]
+    pub ttlc_from_truth: Option<f64>,
 }
 
 /// Runs the command.
@@ -47,8 +51,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         seed,
         plot_events,
         title,
+        ttlc_from_truth,
     } = args;
     anyhow::ensure!(samples > 0 && k > 0, "--samples and --k must be positive");
+    anyhow::ensure!(
+        ttlc_from_truth.is_none_or(f64::is_finite),
+        "--ttlc-from-truth must be a finite number of seconds"
+    );
     let set = Arc::new(scenecast::tract::load_models(&models.dir)?);
     let opts = scenecast::eval::EvalOptions {
         split,
@@ -57,6 +66,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         seed,
         plot_events,
         title,
+        ttlc_from_truth,
         ..Default::default()
     };
     let report = scenecast::eval::evaluate(&data, set, &opts)?;

@@ -198,6 +198,10 @@ pub struct EvalOptions {
     pub plot_events: usize,
     /// Title of the report.
     pub title: String,
+    /// Diagnostic (docs/motion-models.md, "What limits 4 s"): Table I's lane-change samples
+    /// take T = the true time to the crossing plus this offset (s) instead of SIMP's draw. The
+    /// served prediction's section is left as served.
+    pub ttlc_from_truth: Option<f64>,
 }
 
 impl Default for EvalOptions {
@@ -212,6 +216,7 @@ impl Default for EvalOptions {
             sampler: SamplerOptions::default(),
             plot_events: 3,
             title: "evaluation".into(),
+            ttlc_from_truth: None,
         }
     }
 }
@@ -505,6 +510,8 @@ pub struct Report {
     pub nll_regularisation: f64,
     /// Seed.
     pub seed: u64,
+    /// Table I's T: the true time to the crossing plus this offset (s), if set (a diagnostic).
+    pub ttlc_from_truth: Option<f64>,
     /// Horizons (s).
     pub horizons: Vec<f64>,
     /// Per (row, horizon index).
@@ -625,6 +632,7 @@ pub fn evaluate(prepared: &Path, models: Arc<ModelSet>, opts: &EvalOptions) -> R
         miss_threshold_m: opts.miss_threshold_m,
         nll_regularisation: opts.nll_regularisation,
         seed: opts.seed,
+        ttlc_from_truth: opts.ttlc_from_truth,
         horizons: HORIZONS.to_vec(),
         models: models_out,
         baselines: baselines_out,

@@ -172,7 +172,7 @@ fn header(s: &mut String, r: &Report) {
          ground-truth motion model only (the area the vehicle really enters, with that area's \
          reference), rolled out as served: the whole horizon, the lane-change model until the \
          insertion (first step at or after T past the lane mark), then the keep model in the \
-         target lane; T from SIMP's TTLC distribution of that area (pass w/o time: the ablation \
+         target lane; T {} (pass w/o time: the ablation \
          decoder, which does not see T and inserts when it crosses); with the served \
          feasibility and final-state checks. The \"paper state\" rows use decoders trained on \
          the paper's s_t (no lateral velocity, no lane geometry; displacement actions), \
@@ -180,7 +180,16 @@ fn header(s: &mut String, r: &Report) {
          steps. Cells read `ours (paper)`; the paper's numbers are its Table I (NGSIM US-101). \
          Reference columns use only cases whose reference is a real vehicle seen over the whole \
          horizon. Seed {}; {:.1} s on this machine.\n",
-        r.samples, r.seed, r.seconds
+        r.samples,
+        match r.ttlc_from_truth {
+            None => "from SIMP's TTLC distribution of that area".to_string(),
+            Some(d) => format!(
+                "fixed to the true time to the crossing {d:+} s (a diagnostic, \
+                 `--ttlc-from-truth`; the served prediction below draws it from SIMP)"
+            ),
+        },
+        r.seed,
+        r.seconds
     );
 }
 

@@ -119,7 +119,10 @@ pub(crate) fn model_cells(
                         horizon_steps: c.steps,
                         seed: sampler::task_seed(opts.seed, i, r as usize),
                         ego: None,
-                        fixed_ttlc: None,
+                        fixed_ttlc: opts
+                            .ttlc_from_truth
+                            .filter(|_| c.lab.area != Area::Keep)
+                            .map(|d| (c.lab.y_t + d).max(DT)),
                         final_check: true,
                     }
                 })
