@@ -1,9 +1,9 @@
 """Lateral wander of lane-keeping drivers, added to a simulated NGSIM-format file in place.
 
-SUMO's drivers hold their lateral position exactly while they keep a lane (lateral speed 0 in
-90 % of keep frames); real US-101 drivers wander inside the lane (|lateral speed| of keep frames
-0.10 / 0.48 m/s at the median / 90 %, docs/calibration.md). SIMP trained on the first reads any
-lateral motion as the start of a lane change. Each vehicle gets its own smooth wander: a damped
+SUMO's drivers hold their lateral position while they keep a lane (|lateral speed| of keep
+frames 0.00 / 0.06 m/s at the median / 90 %); real US-101 drivers wander inside the lane (0.10 /
+0.48 m/s). docs/calibration.md ("Lane keeping") has the fit and its effect on trained models; the
+bundled models are trained without it. Each vehicle gets its own smooth wander: a damped
 oscillator driven by white noise (natural period PERIOD_S, damping ZETA), with a per-driver
 amplitude (log-normal: calm and restless drivers), limited with a tanh so that it never takes
 the centre within MARGIN_M of a lane mark it is not crossing. Near a mark (a lane change's
