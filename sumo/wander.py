@@ -56,8 +56,9 @@ def wander(n, rng, speed_sd):
 
 
 def limited(x, w, marks):
-    """The wander w at lateral positions x (m), kept MARGIN_M inside the lane x is in."""
-    i = np.clip(np.searchsorted(marks, x), 1, len(marks) - 1)
+    """The wander w at lateral positions x (m), kept MARGIN_M inside the lane x is in (a point on
+    a marking is in the lane on its right, as `Road::lane_of` has it)."""
+    i = np.clip(np.searchsorted(marks, x, side="right"), 1, len(marks) - 1)
     room_left = np.maximum(x - marks[i - 1] - MARGIN_M, 0.0)
     room_right = np.maximum(marks[i] - x - MARGIN_M, 0.0)
     room = np.where(w > 0, room_right, room_left)

@@ -1,24 +1,22 @@
 //! Simulated traffic end to end: SUMO (installed by scripts/test) generates 30 s of US-101-like
 //! traffic, converted to NGSIM CSV, and `prepare` turns it into training arrays.
 
+mod common;
+
 use std::process::Command;
 
 /// Runs sumo/generate.py for 30 s after a 60 s warm-up with `args`, into a new directory.
 fn generate(args: &[&str]) -> tempfile::TempDir {
     let dir = tempfile::tempdir().unwrap();
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/sumo/generate.py");
-    let out = Command::new("python3")
-        .arg(script)
-        .args(["--minutes", "0.5", "--warmup", "60"])
-        .args(args)
-        .arg("--out")
-        .arg(dir.path())
-        .output()
-        .expect("python3");
-    assert!(
-        out.status.success(),
-        "generate.py failed: {}",
-        String::from_utf8_lossy(&out.stderr)
+    common::run_ok(
+        Command::new("python3")
+            .arg(script)
+            .args(["--minutes", "0.5", "--warmup", "60"])
+            .args(args)
+            .arg("--out")
+            .arg(dir.path()),
+        "generate.py",
     );
     dir
 }
@@ -136,11 +134,6 @@ fn freeway_ramps_add_an_auxiliary_lane_that_traffic_enters_and_leaves() {
     assert!(changed >= 3, "{changed} vehicles between lanes 5 and 6");
 }
 
-/// The lane (1 = leftmost) a lateral position is in, from the markings (m).
-fn lane_of(x: f64, marks: &[f64]) -> usize {
-    marks.iter().filter(|&&m| m < x).count()
-}
-
 #[test]
 fn lateral_wander_moves_keepers_inside_their_lane_only() {
     let plain = generate(&["--seed", "3"]);
@@ -150,31 +143,19 @@ fn lateral_wander_moves_keepers_inside_their_lane_only() {
     for f in ["sumo_us101_s3.csv", "sumo_us101_s3.road.json"] {
         std::fs::copy(plain.path().join(f), copy.path().join(f)).unwrap();
     }
-    let out = Command::new("python3")
-        .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/sumo/wander.py"))
-        .arg(copy.path().join("sumo_us101_s3.csv"))
-        .args(["--seed", "3"])
-        .output()
-        .expect("python3");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    common::run_ok(
+        Command::new("python3")
+            .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/sumo/wander.py"))
+            .arg(copy.path().join("sumo_us101_s3.csv"))
+            .args(["--seed", "3"]),
+        "wander.py",
     );
     let read = |d: &std::path::Path| std::fs::read(d.join("sumo_us101_s3.csv")).unwrap();
     assert_eq!(read(copy.path()), read(wandered.path()));
 
-    let road: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(plain.path().join("sumo_us101_s3.road.json")).unwrap(),
-    )
-    .unwrap();
-    let marks: Vec<f64> = road["lane_markings_ft"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|m| m.as_f64().unwrap() * scenecast::data::ngsim::FT)
-        .collect();
-    let a = scenecast::data::ngsim::read(&plain.path().join("sumo_us101_s3.csv")).unwrap();
+    let plain_csv = plain.path().join("sumo_us101_s3.csv");
+    let road = scenecast::data::road::read(&scenecast::data::road::beside(&plain_csv)).unwrap();
+    let a = scenecast::data::ngsim::read(&plain_csv).unwrap();
     let b = scenecast::data::ngsim::read(&wandered.path().join("sumo_us101_s3.csv")).unwrap();
     assert_eq!(a.len(), b.len());
     let (mut moved, mut rows, mut still_plain, mut still_wandered) = (0, 0, 0, 0);
@@ -188,8 +169,8 @@ fn lateral_wander_moves_keepers_inside_their_lane_only() {
             );
             // Never across a mark: every row stays in the lane SUMO put it in.
             assert_eq!(
-                lane_of(ra.x, &marks),
-                lane_of(rb.x, &marks),
+                road.lane_of(ra.x),
+                road.lane_of(rb.x),
                 "vehicle {}",
                 ra.vehicle
             );

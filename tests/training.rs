@@ -47,17 +47,12 @@ fn prepare_train_export_and_serve() {
 
 /// Runs the trainer from `training/` with `args`; panics with its output if it fails.
 fn train(args: &[&std::ffi::OsStr]) {
-    let out = Command::new("python3")
-        .args(["-m", "scenecast_train.train"])
-        .args(args)
-        .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/training"))
-        .output()
-        .expect("python3");
-    assert!(
-        out.status.success(),
-        "training failed:\n{}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
+    common::run_ok(
+        Command::new("python3")
+            .args(["-m", "scenecast_train.train"])
+            .args(args)
+            .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/training")),
+        "training",
     );
 }
 
@@ -172,15 +167,11 @@ fn area_weights_balance_uniformly_or_to_the_road() {
     let script = "from scenecast_train.train import area_weights\n\
                   print(area_weights([10, 0, 0, 10, 80]).tolist())\n\
                   print(area_weights([10, 0, 0, 10, 80], keep_share=0.9).tolist())\n";
-    let out = Command::new("python3")
-        .args(["-c", script])
-        .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/training"))
-        .output()
-        .expect("python3");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let out = common::run_ok(
+        Command::new("python3")
+            .args(["-c", script])
+            .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/training")),
+        "area_weights",
     );
     let text = String::from_utf8_lossy(&out.stdout);
     let rows: Vec<Vec<f64>> = text

@@ -21,6 +21,18 @@ pub fn models_dir() -> PathBuf {
     .to_path_buf()
 }
 
+/// Runs `cmd` (`what` names it in the message); panics with its output unless it succeeds.
+pub fn run_ok(cmd: &mut std::process::Command, what: &str) -> std::process::Output {
+    let out = cmd.output().unwrap_or_else(|e| panic!("{what}: {e}"));
+    assert!(
+        out.status.success(),
+        "{what} failed:\n{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
 /// A response body that must be JSON.
 fn json_body(bytes: &[u8]) -> Value {
     serde_json::from_slice(bytes)

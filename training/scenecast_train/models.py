@@ -6,6 +6,7 @@ import torch
 from torch import nn
 
 N_AREAS = 5
+KEEP = 4  # 0-based index of the keep area (crates/core/src/areas.rs: Area::Keep = 5)
 RAW = 6  # per component: alpha logit, mu_s, mu_t, ln sigma_s, ln sigma_t, pre-tanh rho
 
 

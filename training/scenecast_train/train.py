@@ -19,10 +19,9 @@ from tqdm import tqdm
 
 from . import data, finetune
 from .ranges import feature_ranges
-from .models import N_AREAS, RAW, Cvae, DecoderExport, Simp, SimpExport, cvae_loss, simp_loss
+from .models import KEEP, N_AREAS, RAW, Cvae, DecoderExport, Simp, SimpExport, cvae_loss, simp_loss
 
 LATENT = 3
-KEEP = 4  # index of the keep area
 # What the four action columns are in each state layout (crates/core/src/features.rs, docs/motion-models.md):
 # the lateral layout mirrors lateral quantities into the direction of the move.
 ACTION_COLUMNS = {
@@ -210,7 +209,7 @@ def simp_metrics(export, d, m):
     g = out[:, N_AREAS:].view(-1, N_AREAS, m, RAW)[torch.arange(len(area)), area]
     alpha = torch.softmax(g[..., 0], -1)
     ttlc = (alpha * g[..., 2]).sum(-1)
-    lc = area != 4
+    lc = area != KEEP
     err = (ttlc - y[:, 1]).abs()
     p = torch.softmax(logits, 1)
     brier = float(((p - torch.nn.functional.one_hot(area, N_AREAS)) ** 2).sum(1).mean())
@@ -218,7 +217,7 @@ def simp_metrics(export, d, m):
         "rows": len(area),
         "area_accuracy": acc,
         "brier": brier,
-        "always_keep_accuracy": float((area == 4).float().mean()),
+        "always_keep_accuracy": float((area == KEEP).float().mean()),
         "nll": float(nll.mean()),
         "cross_entropy": float(ce.mean()),
         "ttlc_mae_s": float(err[lc].mean()) if lc.any() else None,
@@ -306,6 +305,8 @@ def main():
     ap.add_argument("--hold-out", type=int, metavar="K",
                     help="with --folds: train on every row (both splits) of the other folds, score on fold K")
     args = ap.parse_args()
+    if args.keep_share is not None and (args.area_balance == "none" or not 0.0 < args.keep_share < 1.0):
+        ap.error("--keep-share S needs --area-balance weights|sampling and 0 < S < 1")
     if args.simp_only and not args.init_from:
         ap.error("--simp-only needs --init-from (the decoders come from there)")
     if (args.folds is None) != (args.hold_out is None):
