@@ -161,6 +161,56 @@ fn fine_tuning_starts_from_the_bundled_simp_and_keeps_its_decoders() {
     assert_eq!(held, fb_rows);
 }
 
+#[test]
+fn decoders_only_keeps_the_bundled_simp_and_its_calibration() {
+    let dir = tempfile::tempdir().unwrap();
+    let csv = write_fixture(
+        dir.path(),
+        "fx",
+        &fleet(30, 12.0, |i| 15.0 + (i % 5) as f64, 0..120),
+    );
+    let prep = dir.path().join("prep");
+    scenecast::data::prepare::prepare(&[csv], None, &prep, &Default::default()).unwrap();
+    let bundled = std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/models"));
+    let out = dir.path().join("models");
+    train(&[
+        "--data".as_ref(),
+        prep.as_os_str(),
+        "--init-from".as_ref(),
+        bundled.as_os_str(),
+        "--decoders-only".as_ref(),
+        "--max-steps".as_ref(),
+        "3".as_ref(),
+        "--cvae-epochs".as_ref(),
+        "1".as_ref(),
+        "--out".as_ref(),
+        out.as_os_str(),
+    ]);
+    assert_eq!(models_check::check_golden(&out), 8);
+    let read = |p: std::path::PathBuf| std::fs::read(p).unwrap();
+    assert_eq!(read(bundled.join("simp.onnx")), read(out.join("simp.onnx")));
+    assert_ne!(
+        read(bundled.join("yield_decoder.onnx")),
+        read(out.join("yield_decoder.onnx")),
+        "the yield decoder was not trained"
+    );
+    let manifest = |d: &std::path::Path| -> serde_json::Value {
+        serde_json::from_slice(&read(d.join("manifest.json"))).unwrap()
+    };
+    let (b, m) = (manifest(&bundled), manifest(&out));
+    assert!(b["simp_calibration"].is_object());
+    for key in ["simp_calibration", "training_ranges"] {
+        assert_eq!(b[key], m[key], "{key} not carried over");
+    }
+    assert_eq!(
+        m["training"]["hyperparameters"]["ttlc_noise"].as_f64(),
+        Some(0.3)
+    );
+    // The service loads the result with the bundled calibration in force.
+    let set = scenecast::tract::load_models(&out).unwrap();
+    assert!(set.manifest.simp_calibration.is_some());
+}
+
 /// SIMP's area weights, against hand-computed values: fit-row counts [10, 0, 0, 10, 80].
 #[test]
 fn area_weights_balance_uniformly_or_to_the_road() {
@@ -189,4 +239,35 @@ fn area_weights_balance_uniformly_or_to_the_road() {
             assert!((g - w).abs() < 1e-12, "{got:?} against {want:?}");
         }
     }
+}
+
+/// The T error the decoders train on (`--ttlc-noise`): unbiased, of the standard deviation
+/// the docstring gives, and held in [dt, max_ttlc] as the sampler holds it.
+#[test]
+fn perturbed_ttlc_has_the_documented_spread_and_bounds() {
+    // T = 5 s, scale 0.05: sd = 0.05 sqrt(E[(5 + U)^2]), U uniform on [0, 4] s, and
+    // E[(5 + U)^2] = 25 + 5 * 4 + 16 / 3 (worked by hand) = 50.333, so sd = 0.35473 s.
+    // T = 0.2 s, scale 1: about half the draws fall below dt and are held at it.
+    let script = "import torch\n\
+                  from scenecast_train.train import perturbed_ttlc\n\
+                  g = torch.Generator().manual_seed(3)\n\
+                  e = perturbed_ttlc(torch.full((400000,), 5.0), 0.05, g) - 5.0\n\
+                  c = perturbed_ttlc(torch.full((400000,), 0.2), 1.0, g)\n\
+                  print([float(e.mean()), float(e.std()), float(c.min()), float(c.max()), \
+                         float((c == c.min()).float().mean())])\n";
+    let out = common::run_ok(
+        Command::new("python3")
+            .args(["-c", script])
+            .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/training")),
+        "perturbed_ttlc",
+    );
+    let v: Vec<f64> = serde_json::from_str(String::from_utf8_lossy(&out.stdout).trim()).unwrap();
+    let sd = 0.05 * (25.0f64 + 20.0 + 16.0 / 3.0).sqrt();
+    assert!(v[0].abs() < 0.003, "mean error {}", v[0]);
+    assert!((v[1] / sd - 1.0).abs() < 0.01, "sd {} against {sd}", v[1]);
+    assert!(
+        (v[2] - 0.1).abs() < 1e-6 && v[3] <= 10.0 + 1e-6,
+        "range {v:?}"
+    );
+    assert!(v[4] > 0.4 && v[4] < 0.6, "share held at dt {}", v[4]);
 }

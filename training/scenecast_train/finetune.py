@@ -82,6 +82,20 @@ def copy_decoders(src, out):
     return manifest["decoders"], manifest.get("paper_decoders", {}), {"golden": golden, "training": training}
 
 
+def copy_simp(src, out):
+    """SIMP of `src` into `out` unchanged, with what belongs to it: its golden file, training
+    record, training ranges and post-hoc calibration (fitted to this very network)."""
+    with open(os.path.join(src, "manifest.json")) as f:
+        manifest = json.load(f)
+    shutil.copyfile(os.path.join(src, manifest["simp"]["file"]), os.path.join(out, manifest["simp"]["file"]))
+    with open(os.path.join(src, manifest["golden"]["simp"])) as f:
+        golden = json.load(f)
+    training = dict(manifest["training"]["models"]["simp"], copied_from=src,
+                    copied_from_model_version=manifest["model_version"])
+    return {"golden": golden, "training": training, "ranges": manifest.get("training_ranges"),
+            "calibration": manifest.get("simp_calibration")}
+
+
 def merged_ranges(models, ranges):
     """The starting model's training ranges widened by the fine-tuning rows' (it has seen both)."""
     with open(os.path.join(models, "manifest.json")) as f:

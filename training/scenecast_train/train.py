@@ -22,6 +22,8 @@ from .ranges import feature_ranges
 from .models import KEEP, N_AREAS, RAW, Cvae, DecoderExport, Simp, SimpExport, cvae_loss, simp_loss
 
 LATENT = 3
+# The sampler's step, the longest evaluated horizon and its default max_ttlc (crates/core/src/sampler.rs).
+DT_S, HORIZON_S, MAX_TTLC_S = 0.1, 4.0, 10.0
 # What the four action columns are in each state layout (crates/core/src/features.rs, docs/motion-models.md):
 # the lateral layout mirrors lateral quantities into the direction of the move.
 ACTION_COLUMNS = {
@@ -124,6 +126,16 @@ def step_and_evaluate(model, loss_of, fi, vi):
 
 def t(x, dtype=torch.float32):
     return torch.as_tensor(x, dtype=dtype)
+
+
+def perturbed_ttlc(t_remaining, scale, gen):
+    """T_j as a served roll-out sees it: the true time left plus an error of standard
+    deviation `scale` x (the time left + the time since the roll-out began, uniform over
+    the longest horizon), since a roll-out keeps the error of the T drawn at its start;
+    held in [dt, max_ttlc] as the sampler holds it."""
+    since = torch.rand(t_remaining.shape, generator=gen) * HORIZON_S
+    err = scale * (t_remaining + since) * torch.randn(t_remaining.shape, generator=gen)
+    return (t_remaining + err).clamp(DT_S, MAX_TTLC_S)
 
 
 def area_weights(counts, keep_share=None):
@@ -234,9 +246,26 @@ def train_cvae(root, name, layout, args, rng):
     model = Cvae(C.shape[1], latent=LATENT)
     fi, vi = np.flatnonzero(fit_rows), np.flatnonzero(val_rows)
     log(f"[{name}, {layout} state] {len(fi)} fit rows, {len(vi)} validation rows")
+    names = data.summary(root)["condition_names" if layout == "lateral" else "paper_condition_names"][name]
+    # Served, T_j counts down from a T drawn from SIMP, not from the truth: with --ttlc-noise
+    # the lateral decoders learn from the T they will be given (docs/motion-models.md).
+    noisy = args.ttlc_noise > 0 and layout == "lateral" and names[-1] == "t_remaining"
+    gen = torch.Generator().manual_seed(args.seed)
+    t_raw = t(tr["cond"][:, -1])
+    if noisy:
+        # Validation sees one fixed draw, so that early stopping compares like with like.
+        C_val = C.clone()
+        C_val[:, -1] = (perturbed_ttlc(t_raw, args.ttlc_noise, gen) - float(c_mean[-1])) / float(c_std[-1])
 
     def loss_of(rows):
-        recon, mu, logvar = model(C[rows], Act[rows])
+        cond = C[rows]
+        if noisy:
+            if model.training:
+                cond = cond.clone()
+                cond[:, -1] = (perturbed_ttlc(t_raw[rows], args.ttlc_noise, gen) - float(c_mean[-1])) / float(c_std[-1])
+            else:
+                cond = C_val[rows]
+        recon, mu, logvar = model(cond, Act[rows])
         return cvae_loss(recon, Act[rows], mu, logvar)[0]
 
     step, evaluate = step_and_evaluate(model, loss_of, fi, vi)
@@ -259,7 +288,6 @@ def train_cvae(root, name, layout, args, rng):
             "action_std": truth.std(0).tolist(),
             "columns": ACTION_COLUMNS[layout],
         }
-    names = data.summary(root)["condition_names" if layout == "lateral" else "paper_condition_names"][name]
     return export, {"history": history, "held_out": metrics, "normalisation": norm_record(names, c_mean, c_std)}, te
 
 
@@ -293,6 +321,10 @@ def main():
     ap.add_argument("--keep-share", type=float, metavar="S",
                     help="with --area-balance weights|sampling: keep rows get share S of the weight (the road's "
                          "balance, e.g. 0.92 on the real US-101 windows) instead of a uniform balance")
+    ap.add_argument("--ttlc-noise", type=float, default=0.3, metavar="S",
+                    help="yield and pass decoders (lateral state): train on T_j with an error of S x the time "
+                         "to the crossing, as a T drawn from SIMP has (0.3: SIMP's spread of about 1.2 s "
+                         "4 s before a crossing); 0 trains on the true T")
     ap.add_argument("--max-steps", type=int, default=0, help="stop each model after this many steps (tests)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--paper-state", action=argparse.BooleanOptionalAction, default=True,
@@ -301,6 +333,8 @@ def main():
                     help="fine-tune: start SIMP from DIR's simp.onnx (weights and normalisation), e.g. the bundled models")
     ap.add_argument("--simp-only", action="store_true",
                     help="train SIMP only; the decoders are copied from --init-from unchanged")
+    ap.add_argument("--decoders-only", action="store_true",
+                    help="train the decoders only; SIMP and its calibration are copied from --init-from unchanged")
     ap.add_argument("--folds", metavar="FILE", help="k-fold: {\"folds\": [[source stem, ...], ...]} (training/folds/)")
     ap.add_argument("--hold-out", type=int, metavar="K",
                     help="with --folds: train on every row (both splits) of the other folds, score on fold K")
@@ -309,6 +343,12 @@ def main():
         ap.error("--keep-share S needs --area-balance weights|sampling and 0 < S < 1")
     if args.simp_only and not args.init_from:
         ap.error("--simp-only needs --init-from (the decoders come from there)")
+    if args.ttlc_noise < 0 or not math.isfinite(args.ttlc_noise):
+        ap.error("--ttlc-noise S needs a finite S >= 0")
+    if args.decoders_only and (not args.init_from or args.simp_only):
+        ap.error("--decoders-only needs --init-from (SIMP comes from there) and excludes --simp-only")
+    if args.init_from and os.path.exists(args.out) and os.path.samefile(args.init_from, args.out):
+        ap.error("--out must differ from --init-from (files are copied from there)")
     if (args.folds is None) != (args.hold_out is None):
         ap.error("--folds and --hold-out go together")
     torch.manual_seed(args.seed)
@@ -324,10 +364,18 @@ def main():
         if start["schema_version"] != summary["schema_version"] or start["feature_names"] != summary["feature_names"]:
             raise SystemExit(f"{args.init_from} has feature schema {start['schema_version']}, "
                              f"the data {summary['schema_version']}: prepare the data with the same scenecast")
-    simp, simp_info, simp_te, simp_train_features = train_simp(args.data, args, rng)
-    export_onnx(simp, (torch.zeros(2, len(summary["feature_names"])),), os.path.join(args.out, "simp.onnx"), ["features"], "simp_out")
-    feats = simp_te["features"][:8] if len(simp_te["area"]) >= 8 else data.simp(args.data, "train")["features"][:8]
-    gold = {"simp": golden(simp, (t(feats),), ["features"], "simp_out")}
+    calibration = None
+    if args.decoders_only:
+        kept = finetune.copy_simp(args.init_from, args.out)
+        gold, simp_info, ranges, calibration = {"simp": kept["golden"]}, kept["training"], kept["ranges"], kept["calibration"]
+    else:
+        simp, simp_info, simp_te, simp_train_features = train_simp(args.data, args, rng)
+        export_onnx(simp, (torch.zeros(2, len(summary["feature_names"])),), os.path.join(args.out, "simp.onnx"), ["features"], "simp_out")
+        feats = simp_te["features"][:8] if len(simp_te["area"]) >= 8 else data.simp(args.data, "train")["features"][:8]
+        gold = {"simp": golden(simp, (t(feats),), ["features"], "simp_out")}
+        ranges = feature_ranges(simp_train_features, summary["feature_names"])
+        if args.init_from:
+            ranges = finetune.merged_ranges(args.init_from, ranges)
     decoders, paper_decoders, training = {}, {}, {"simp": simp_info}
     sets = [("lateral", name) for name in data.MODELS]
     if args.paper_state:
@@ -351,9 +399,6 @@ def main():
                 "condition_names": names, "latent_dim": LATENT}
         (decoders if layout == "lateral" else paper_decoders)[name] = spec
         training[key] = info
-    ranges = feature_ranges(simp_train_features, summary["feature_names"])
-    if args.init_from:
-        ranges = finetune.merged_ranges(args.init_from, ranges)
     for name, g in gold.items():
         with open(os.path.join(args.out, "golden", f"{name}.json"), "w") as f:
             json.dump(g, f)
@@ -366,6 +411,7 @@ def main():
                  "n_components": args.components},
         "decoders": decoders,
         "paper_decoders": paper_decoders,
+        **({"simp_calibration": calibration} if calibration else {}),
         "golden": {name: f"golden/{name}.json" for name in gold},
         "training_ranges": ranges,
         "training": {
