@@ -44,17 +44,27 @@ pub fn check_golden(dir: &Path) -> usize {
                 x.iter().map(|r| r.as_slice().try_into().unwrap()).collect();
             set.simp.run_raw(&feats).unwrap()
         } else {
-            let (model, layout) = match name.strip_suffix("_paper") {
-                Some(m) => (m, StateLayout::Paper),
-                None => (name.as_str(), StateLayout::Lateral),
+            let (model, layout, given_t) = if let Some(m) = name.strip_suffix("_paper") {
+                (m, StateLayout::Paper, false)
+            } else if let Some(m) = name.strip_suffix("_given_t") {
+                (m, StateLayout::Lateral, true)
+            } else {
+                (name.as_str(), StateLayout::Lateral, false)
             };
             let m = MotionModel::ALL
                 .into_iter()
                 .find(|m| m.name() == model)
                 .unwrap();
+            let decoder = if given_t {
+                set.given_t_decoders
+                    .get(&m)
+                    .expect("given-T decoder loaded")
+            } else {
+                set.decoder_in(m, layout).unwrap()
+            };
             // Each input row is the condition followed by z.
             let input: Vec<f32> = rows(&g["inputs"]["cond_z"]).concat();
-            let mut s = set.decoder_in(m, layout).unwrap().session().unwrap();
+            let mut s = decoder.session().unwrap();
             let mut actions = Vec::new();
             s.decode_into(want.len(), &input, &mut actions).unwrap();
             actions
@@ -78,7 +88,10 @@ fn bundled_models_load_and_match_their_golden_pairs() {
     let set = scenecast::tract::load_models(&dir).unwrap();
     let n = check_golden(&dir);
     if set.manifest.trained {
-        assert_eq!(n, 8, "SIMP, four decoders and three on the paper's state");
+        assert_eq!(
+            n, 10,
+            "SIMP, four decoders, two for a given T and three on the paper's state"
+        );
     }
 }
 
@@ -116,7 +129,7 @@ fn no_input_is_normalised_by_a_spread_the_training_data_lacks() {
         }
         checked += 1;
     }
-    assert_eq!(checked, 8, "SIMP and seven decoders");
+    assert_eq!(checked, 10, "SIMP and nine decoders");
 }
 
 #[test]

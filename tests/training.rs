@@ -28,7 +28,7 @@ fn prepare_train_export_and_serve() {
         "--out".as_ref(),
         out.as_os_str(),
     ]);
-    assert_eq!(models_check::check_golden(&out), 8);
+    assert_eq!(models_check::check_golden(&out), 10);
     let set = std::sync::Arc::new(scenecast::tract::load_models(&out).unwrap());
     assert!(set.manifest.trained);
     let p = scenecast::predictor::Predictor::new(set, 2).unwrap();
@@ -103,7 +103,7 @@ fn fine_tuning_starts_from_the_bundled_simp_and_keeps_its_decoders() {
     let start = scenecast::tract::load_models(&bundled).unwrap();
     // What each new SIMP answers on its golden inputs, against what the bundled SIMP answers.
     let drift = |out: &std::path::Path| {
-        assert_eq!(models_check::check_golden(out), 8);
+        assert_eq!(models_check::check_golden(out), 10);
         let g: serde_json::Value =
             serde_json::from_slice(&std::fs::read(out.join("golden/simp.json")).unwrap()).unwrap();
         let feats: Vec<[f32; scenecast::features::N_SIMP_FEATURES]> = g["inputs"]["features"]
@@ -186,7 +186,7 @@ fn decoders_only_keeps_the_bundled_simp_and_its_calibration() {
         "--out".as_ref(),
         out.as_os_str(),
     ]);
-    assert_eq!(models_check::check_golden(&out), 8);
+    assert_eq!(models_check::check_golden(&out), 10);
     let read = |p: std::path::PathBuf| std::fs::read(p).unwrap();
     assert_eq!(read(bundled.join("simp.onnx")), read(out.join("simp.onnx")));
     assert_ne!(

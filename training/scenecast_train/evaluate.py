@@ -38,8 +38,9 @@ def main():
     out["simp"] = simp_metrics(run, d, manifest["simp"]["n_components"])
     decoders = [(name, spec) for name, spec in manifest["decoders"].items()]
     decoders += [(f"{name}_paper", spec) for name, spec in manifest.get("paper_decoders", {}).items()]
+    decoders += [(f"{name}_given_t", spec) for name, spec in manifest.get("given_t_decoders", {}).items()]
     for key, spec in decoders:
-        name = key.removesuffix("_paper")
+        name = key.removesuffix("_paper").removesuffix("_given_t")
         d = load("cvae", name, spec["layout"])
         if not len(d["action"]):
             out[key] = {"rows": 0}

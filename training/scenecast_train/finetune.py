@@ -74,12 +74,14 @@ def copy_decoders(src, out):
         manifest = json.load(f)
     golden, training = {}, {}
     for key, spec in list(manifest["decoders"].items()) + [
-            (f"{n}_paper", s) for n, s in manifest.get("paper_decoders", {}).items()]:
+            (f"{n}_paper", s) for n, s in manifest.get("paper_decoders", {}).items()] + [
+            (f"{n}_given_t", s) for n, s in manifest.get("given_t_decoders", {}).items()]:
         shutil.copyfile(os.path.join(src, spec["file"]), os.path.join(out, spec["file"]))
         with open(os.path.join(src, manifest["golden"][key])) as f:
             golden[key] = json.load(f)
         training[key] = dict(manifest["training"]["models"].get(key, {}), copied_from=os.path.abspath(src))
-    return manifest["decoders"], manifest.get("paper_decoders", {}), {"golden": golden, "training": training}
+    return (manifest["decoders"], manifest.get("paper_decoders", {}), manifest.get("given_t_decoders", {}),
+            {"golden": golden, "training": training})
 
 
 def copy_simp(src, out):

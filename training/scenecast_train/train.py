@@ -24,6 +24,8 @@ from .models import KEEP, N_AREAS, RAW, Cvae, DecoderExport, Simp, SimpExport, c
 LATENT = 3
 # The sampler's step, the longest evaluated horizon and its default max_ttlc (crates/core/src/sampler.rs).
 DT_S, HORIZON_S, MAX_TTLC_S = 0.1, 4.0, 10.0
+# The models that also get a decoder for a given T (a what-if's override).
+GIVEN_T_MODELS = ["yield", "pass"]
 # What the four action columns are in each state layout (crates/core/src/features.rs, docs/motion-models.md):
 # the lateral layout mirrors lateral quantities into the direction of the move.
 ACTION_COLUMNS = {
@@ -257,16 +259,26 @@ def train_cvae(root, name, layout, args, rng):
         C_val = C.clone()
         C_val[:, -1] = (perturbed_ttlc(t_raw, args.ttlc_noise, gen) - float(c_mean[-1])) / float(c_std[-1])
 
+    vx_cols = [(names.index("vx_pred"), 0), (names.index("vx_ref"), 2)] if layout == "lateral" else []
+
     def loss_of(rows):
-        cond = C[rows]
+        cond, act = C[rows], Act[rows]
         if noisy:
             if model.training:
                 cond = cond.clone()
                 cond[:, -1] = (perturbed_ttlc(t_raw[rows], args.ttlc_noise, gen) - float(c_mean[-1])) / float(c_std[-1])
             else:
                 cond = C_val[rows]
-        recon, mu, logvar = model(cond, Act[rows])
-        return cvae_loss(recon, Act[rows], mu, logvar)[0]
+        if args.vx_noise > 0 and vx_cols and model.training:
+            # A lateral speed off by e in the condition (a tracker's error, a roll-out's drift),
+            # and the action that takes it back to the next true speed.
+            cond, act = cond.clone(), act.clone()
+            for ci, ai in vx_cols:
+                e = args.vx_noise * torch.randn(len(rows), generator=gen)
+                cond[:, ci] += e / float(c_std[ci])
+                act[:, ai] -= e / float(a_std[ai])
+        recon, mu, logvar = model(cond, act)
+        return cvae_loss(recon, act, mu, logvar)[0]
 
     step, evaluate = step_and_evaluate(model, loss_of, fi, vi)
     history = fit(f"{name}/{layout}", step, evaluate, model.parameters, len(fi), args, rng, args.cvae_epochs)
@@ -325,6 +337,11 @@ def main():
                     help="yield and pass decoders (lateral state): train on T_j with an error of S x the time "
                          "to the crossing, as a T drawn from SIMP has (0.3: SIMP's spread of about 1.2 s "
                          "4 s before a crossing); 0 trains on the true T")
+    ap.add_argument("--vx-noise", type=float, default=0.0, metavar="SIGMA",
+                    help="experimental, not used for the bundled models (docs/motion-models.md): train the lateral-state "
+                         "decoders with the lateral speeds in the condition off by an error of SD SIGMA (m/s) and the "
+                         "action that takes them back; better served roll-outs, but a what-if's given T no longer moves "
+                         "the vehicle")
     ap.add_argument("--max-steps", type=int, default=0, help="stop each model after this many steps (tests)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--paper-state", action=argparse.BooleanOptionalAction, default=True,
@@ -343,8 +360,9 @@ def main():
         ap.error("--keep-share S needs --area-balance weights|sampling and 0 < S < 1")
     if args.simp_only and not args.init_from:
         ap.error("--simp-only needs --init-from (the decoders come from there)")
-    if args.ttlc_noise < 0 or not math.isfinite(args.ttlc_noise):
-        ap.error("--ttlc-noise S needs a finite S >= 0")
+    for flag, v in (("--ttlc-noise", args.ttlc_noise), ("--vx-noise", args.vx_noise)):
+        if v < 0 or not math.isfinite(v):
+            ap.error(f"{flag} needs a finite value >= 0")
     if args.decoders_only and (not args.init_from or args.simp_only):
         ap.error("--decoders-only needs --init-from (SIMP comes from there) and excludes --simp-only")
     if args.init_from and os.path.exists(args.out) and os.path.samefile(args.init_from, args.out):
@@ -376,19 +394,23 @@ def main():
         ranges = feature_ranges(simp_train_features, summary["feature_names"])
         if args.init_from:
             ranges = finetune.merged_ranges(args.init_from, ranges)
-    decoders, paper_decoders, training = {}, {}, {"simp": simp_info}
-    sets = [("lateral", name) for name in data.MODELS]
+    decoders, paper_decoders, given_t_decoders, training = {}, {}, {}, {"simp": simp_info}
+    # "given_t": yield and pass on the lateral state trained on the true T and clean rows, for
+    # areas whose T a what-if gives (the served ones hedge a T as if drawn from SIMP).
+    sets = [("lateral", name) for name in data.MODELS] + [("given_t", name) for name in GIVEN_T_MODELS]
     if args.paper_state:
         sets += [("paper", name) for name in data.PAPER_MODELS]
     if args.simp_only:
         sets = []
-        decoders, paper_decoders, copied = finetune.copy_decoders(args.init_from, args.out)
+        decoders, paper_decoders, given_t_decoders, copied = finetune.copy_decoders(args.init_from, args.out)
         gold.update(copied["golden"])
         training.update(copied["training"])
-    for layout, name in sets:
-        dec, info, te = train_cvae(args.data, name, layout, args, rng)
+    exact = argparse.Namespace(**{**vars(args), "ttlc_noise": 0.0, "vx_noise": 0.0})
+    for kind, name in sets:
+        layout = "paper" if kind == "paper" else "lateral"
+        dec, info, te = train_cvae(args.data, name, layout, exact if kind == "given_t" else args, rng)
         names = summary["condition_names" if layout == "lateral" else "paper_condition_names"][name]
-        key = name if layout == "lateral" else f"{name}_paper"
+        key = name if kind == "lateral" else f"{name}_{kind}"
         file = f"{key}_decoder.onnx"
         # One input row per sample: the condition, then z.
         export_onnx(dec, (torch.zeros(2, len(names) + LATENT),), os.path.join(args.out, file), ["cond_z"], "action")
@@ -397,7 +419,7 @@ def main():
         gold[key] = golden(dec, (torch.cat([t(cond), z], dim=1),), ["cond_z"], "action")
         spec = {"file": file, "input": "cond_z", "output": "action", "layout": layout,
                 "condition_names": names, "latent_dim": LATENT}
-        (decoders if layout == "lateral" else paper_decoders)[name] = spec
+        {"lateral": decoders, "paper": paper_decoders, "given_t": given_t_decoders}[kind][name] = spec
         training[key] = info
     for name, g in gold.items():
         with open(os.path.join(args.out, "golden", f"{name}.json"), "w") as f:
@@ -411,6 +433,7 @@ def main():
                  "n_components": args.components},
         "decoders": decoders,
         "paper_decoders": paper_decoders,
+        "given_t_decoders": given_t_decoders,
         **({"simp_calibration": calibration} if calibration else {}),
         "golden": {name: f"golden/{name}.json" for name in gold},
         "training_ranges": ranges,

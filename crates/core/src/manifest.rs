@@ -65,6 +65,11 @@ pub struct Manifest {
     /// evaluation reports as the "paper state" rows; the service never serves them.
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub paper_decoders: BTreeMap<String, DecoderSpec>,
+    /// Optional yield and pass decoders trained on the true T, which roll out an area whose T is
+    /// given (a what-if override) rather than drawn from SIMP; without them the served decoders
+    /// roll those out too (docs/motion-models.md).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub given_t_decoders: BTreeMap<String, DecoderSpec>,
     /// Post-hoc calibration of SIMP fitted on real data (`scenecast calibrate`); none means
     /// the identity.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -125,6 +130,15 @@ impl Manifest {
                 .find(|m| m.name() == name && *m != MotionModel::PassNoTime)
                 .ok_or_else(|| Error::Model(format!("paper decoder `{name}` is not a model")))?;
             check_decoder(m, d, StateLayout::Paper)?;
+        }
+        for (name, d) in &self.given_t_decoders {
+            let m = [MotionModel::Yield, MotionModel::Pass]
+                .into_iter()
+                .find(|m| m.name() == name)
+                .ok_or_else(|| {
+                    Error::Model(format!("given-T decoder `{name}` is not yield or pass"))
+                })?;
+            check_decoder(m, d, StateLayout::Lateral)?;
         }
         Ok(())
     }

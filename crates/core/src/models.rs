@@ -27,6 +27,8 @@ pub struct ModelSet {
     pub decoders: BTreeMap<MotionModel, Decoder>,
     /// Ablation decoders on the paper's state, if the directory has them.
     pub paper_decoders: BTreeMap<MotionModel, Decoder>,
+    /// Yield and pass decoders for a given T, if the directory has them.
+    pub given_t_decoders: BTreeMap<MotionModel, Decoder>,
 }
 
 impl ModelSet {
@@ -51,12 +53,14 @@ impl ModelSet {
         };
         let decoders = load(&manifest.decoders)?;
         let paper_decoders = load(&manifest.paper_decoders)?;
+        let given_t_decoders = load(&manifest.given_t_decoders)?;
         Ok(ModelSet {
             manifest,
             dir: dir.to_path_buf(),
             simp,
             decoders,
             paper_decoders,
+            given_t_decoders,
         })
     }
 
@@ -82,6 +86,7 @@ impl ModelSet {
             },
             decoders: BTreeMap::new(),
             paper_decoders: BTreeMap::new(),
+            given_t_decoders: BTreeMap::new(),
             simp_calibration: None,
             training_ranges: None,
             extra: BTreeMap::new(),
@@ -92,6 +97,7 @@ impl ModelSet {
             simp,
             decoders,
             paper_decoders: BTreeMap::new(),
+            given_t_decoders: BTreeMap::new(),
         }
     }
 
@@ -106,6 +112,15 @@ impl ModelSet {
     /// The served decoder of a motion model.
     pub fn decoder(&self, m: MotionModel) -> Result<&Decoder> {
         self.decoder_in(m, StateLayout::Lateral)
+    }
+
+    /// The decoder that rolls out an area of motion model `m` whose T is given (`given_t`, a
+    /// what-if override) or drawn from SIMP: the given-T decoder where there is one.
+    pub fn decoder_for(&self, m: MotionModel, given_t: bool) -> Result<&Decoder> {
+        match self.given_t_decoders.get(&m) {
+            Some(d) if given_t => Ok(d),
+            _ => self.decoder(m),
+        }
     }
 
     /// The decoder of a motion model in a layout (the paper layout only for the ablation).

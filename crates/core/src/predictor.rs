@@ -225,7 +225,9 @@ impl Predictor {
     ) -> Result<Vec<SampledArea>> {
         let (_, t0, a0) = group[0];
         let decoders = sampler::Decoders {
-            area: self.models.decoder(plans[t0].models[a0])?,
+            area: self
+                .models
+                .decoder_for(plans[t0].models[a0], plans[t0].what_if.ttlc[a0].is_some())?,
             keep: self.models.decoder(MotionModel::Keep)?,
         };
         let group_tasks: Vec<AreaTask> = group
@@ -312,14 +314,15 @@ fn pack(plans: &[TargetPlan], sets: usize) -> Vec<Group> {
             })
         })
         .collect();
-    tasks.sort_by_key(|&(set, t, a)| (plans[t].models[a], set, t, a));
+    // A given T rolls out with its own decoder, so it groups apart.
+    let key = |t: usize, a: usize| (plans[t].models[a], plans[t].what_if.ttlc[a].is_some());
+    tasks.sort_by_key(|&(set, t, a)| (key(t, a), set, t, a));
     let mut groups: Vec<Group> = Vec::new();
     let mut rows = 0;
     for &(set, t, a) in &tasks {
-        let model = plans[t].models[a];
         let fits = groups.last().is_some_and(|g| {
             let (_, t0, a0) = g[0];
-            plans[t0].models[a0] == model && rows + plans[t].n[a] <= GROUP_ROWS
+            key(t0, a0) == key(t, a) && rows + plans[t].n[a] <= GROUP_ROWS
         });
         if !fits {
             groups.push(Vec::new());
@@ -661,6 +664,32 @@ mod tests {
         assert_eq!(seen, want);
         // 30 targets x 128 samples need more than one group per motion model.
         assert!(groups.len() > 3, "{} groups", groups.len());
+    }
+
+    #[test]
+    fn a_given_t_groups_apart_from_drawn_ones_of_the_same_model() {
+        let p = predictor();
+        let req = request(32);
+        let (mut plans, _) = p.plan(&req).unwrap();
+        // Give T to every sampled lane-change area of the first three targets.
+        let mut given = BTreeSet::new();
+        for (t, plan) in plans.iter_mut().enumerate().take(3) {
+            for a in 0..N_AREAS {
+                if plan.n[a] > 0 && plan.models[a] != MotionModel::Keep {
+                    plan.what_if.ttlc[a] = Some(1.0);
+                    given.insert((0, t, a));
+                }
+            }
+        }
+        assert!(!given.is_empty());
+        let groups = pack(&plans, 1);
+        for g in &groups {
+            let is_given = |x: &Task| given.contains(x);
+            assert!(
+                g.iter().all(|x| is_given(x) == is_given(&g[0])),
+                "a group mixes given and drawn T: {g:?}"
+            );
+        }
     }
 
     #[test]

@@ -14,6 +14,7 @@ use scenecast_core::api::{Field, OutputOptions, ValidRequest};
 use scenecast_core::areas::{Agent, Area, MotionModel, N_AREAS};
 use scenecast_core::cancel::Cancel;
 use scenecast_core::error::Result;
+use scenecast_core::features::StateLayout;
 use scenecast_core::models::ModelSet;
 use scenecast_core::sampler::{self, AreaSamples, AreaTask, DT, SamplerOptions};
 use scenecast_core::simp::SimpOutput;
@@ -102,8 +103,15 @@ pub(crate) fn model_cells(
         .par_iter()
         .map(|g| {
             let row = g[0].1;
+            // A T fixed from the truth is given, as a what-if's is: the service rolls it out
+            // with the given-T decoder where there is one, and so does this.
+            let area = if opts.ttlc_from_truth.is_some() && row.layout() == StateLayout::Lateral {
+                models.decoder_for(row.model(), true)?
+            } else {
+                models.decoder_in(row.model(), row.layout())?
+            };
             let decoders = sampler::Decoders {
-                area: models.decoder_in(row.model(), row.layout())?,
+                area,
                 keep: models.decoder_in(MotionModel::Keep, row.layout())?,
             };
             let area_tasks: Vec<AreaTask> = g

@@ -373,6 +373,7 @@ pub fn write_models(dir: &Path, spec: &GenSpec) -> Result<()> {
         },
         decoders,
         paper_decoders,
+        given_t_decoders: BTreeMap::new(),
         simp_calibration: None,
         training_ranges: None,
         extra: BTreeMap::from([(
