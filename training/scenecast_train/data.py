@@ -31,3 +31,12 @@ def by_event_split(event, fraction, seed):
     val_ids = set(rng.permutation(ids)[: max(1, int(round(len(ids) * fraction)))].tolist()) if len(ids) > 1 else set()
     val = np.array([e in val_ids for e in event], dtype=bool)
     return ~val, val
+
+
+def decoder_entries(manifest):
+    """Every decoder a model manifest lists, as (key, spec): the served ones by model name, the
+    paper-state ones as `<model>_paper`, the given-T ones as `<model>_given_t` (the keys of
+    the manifest's golden files and training records)."""
+    return (list(manifest["decoders"].items())
+            + [(f"{n}_paper", s) for n, s in manifest.get("paper_decoders", {}).items()]
+            + [(f"{n}_given_t", s) for n, s in manifest.get("given_t_decoders", {}).items()])

@@ -36,10 +36,7 @@ def main():
     d = load("simp")
     run = lambda x: torch.as_tensor(simp.run(None, {"features": x.numpy()})[0])
     out["simp"] = simp_metrics(run, d, manifest["simp"]["n_components"])
-    decoders = [(name, spec) for name, spec in manifest["decoders"].items()]
-    decoders += [(f"{name}_paper", spec) for name, spec in manifest.get("paper_decoders", {}).items()]
-    decoders += [(f"{name}_given_t", spec) for name, spec in manifest.get("given_t_decoders", {}).items()]
-    for key, spec in decoders:
+    for key, spec in data.decoder_entries(manifest):
         name = key.removesuffix("_paper").removesuffix("_given_t")
         d = load("cvae", name, spec["layout"])
         if not len(d["action"]):

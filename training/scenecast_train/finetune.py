@@ -73,9 +73,7 @@ def copy_decoders(src, out):
     with open(os.path.join(src, "manifest.json")) as f:
         manifest = json.load(f)
     golden, training = {}, {}
-    for key, spec in list(manifest["decoders"].items()) + [
-            (f"{n}_paper", s) for n, s in manifest.get("paper_decoders", {}).items()] + [
-            (f"{n}_given_t", s) for n, s in manifest.get("given_t_decoders", {}).items()]:
+    for key, spec in data.decoder_entries(manifest):
         shutil.copyfile(os.path.join(src, spec["file"]), os.path.join(out, spec["file"]))
         with open(os.path.join(src, manifest["golden"][key])) as f:
             golden[key] = json.load(f)

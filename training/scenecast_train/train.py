@@ -253,11 +253,16 @@ def train_cvae(root, name, layout, args, rng):
     # the lateral decoders learn from the T they will be given (docs/motion-models.md).
     noisy = args.ttlc_noise > 0 and layout == "lateral" and names[-1] == "t_remaining"
     gen = torch.Generator().manual_seed(args.seed)
-    t_raw = t(tr["cond"][:, -1])
     if noisy:
+        t_raw = t(tr["cond"][:, -1])
+
+        def noisy_t(rows):
+            """A fresh draw of T_j for `rows`, normalised like the rest of the condition."""
+            return (perturbed_ttlc(t_raw[rows], args.ttlc_noise, gen) - float(c_mean[-1])) / float(c_std[-1])
+
         # Validation sees one fixed draw, so that early stopping compares like with like.
         C_val = C.clone()
-        C_val[:, -1] = (perturbed_ttlc(t_raw, args.ttlc_noise, gen) - float(c_mean[-1])) / float(c_std[-1])
+        C_val[:, -1] = noisy_t(slice(None))
 
     vx_cols = [(names.index("vx_pred"), 0), (names.index("vx_ref"), 2)] if layout == "lateral" else []
 
@@ -266,7 +271,7 @@ def train_cvae(root, name, layout, args, rng):
         if noisy:
             if model.training:
                 cond = cond.clone()
-                cond[:, -1] = (perturbed_ttlc(t_raw[rows], args.ttlc_noise, gen) - float(c_mean[-1])) / float(c_std[-1])
+                cond[:, -1] = noisy_t(rows)
             else:
                 cond = C_val[rows]
         if args.vx_noise > 0 and vx_cols and model.training:

@@ -224,10 +224,9 @@ impl Predictor {
         cancel: &Cancel,
     ) -> Result<Vec<SampledArea>> {
         let (_, t0, a0) = group[0];
+        let (model, given_t) = decoder_key(&plans[t0], a0);
         let decoders = sampler::Decoders {
-            area: self
-                .models
-                .decoder_for(plans[t0].models[a0], plans[t0].what_if.ttlc[a0].is_some())?,
+            area: self.models.decoder_for(model, given_t)?,
             keep: self.models.decoder(MotionModel::Keep)?,
         };
         let group_tasks: Vec<AreaTask> = group
@@ -314,8 +313,7 @@ fn pack(plans: &[TargetPlan], sets: usize) -> Vec<Group> {
             })
         })
         .collect();
-    // A given T rolls out with its own decoder, so it groups apart.
-    let key = |t: usize, a: usize| (plans[t].models[a], plans[t].what_if.ttlc[a].is_some());
+    let key = |t: usize, a: usize| decoder_key(&plans[t], a);
     tasks.sort_by_key(|&(set, t, a)| (key(t, a), set, t, a));
     let mut groups: Vec<Group> = Vec::new();
     let mut rows = 0;
@@ -334,6 +332,12 @@ fn pack(plans: &[TargetPlan], sets: usize) -> Vec<Group> {
         }
     }
     groups
+}
+
+/// What picks an area's decoder (`ModelSet::decoder_for`): its motion model, and whether a
+/// what-if gives its T. Tasks of one group share it, since they share every decoder call.
+fn decoder_key(plan: &TargetPlan, a: usize) -> (MotionModel, bool) {
+    (plan.models[a], plan.what_if.ttlc[a].is_some())
 }
 
 /// The queue: the groups longest first, each worker taking the next one when it is free
