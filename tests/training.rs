@@ -271,3 +271,42 @@ fn perturbed_ttlc_has_the_documented_spread_and_bounds() {
     );
     assert!(v[4] > 0.4 && v[4] < 0.6, "share held at dt {}", v[4]);
 }
+
+/// The lateral-speed error the decoders train on (`--vx-noise`, `--vx-noise-ref`): the predicted
+/// vehicle's speed moves by an error of the given SD and its action by the opposite, so the next
+/// speed is still the true one; the reference's speed moves with its action unchanged; every other
+/// column stays as it was.
+#[test]
+fn perturbed_lateral_speeds_keep_the_next_true_speed() {
+    // Columns in raw units = normalised x std. Condition stds 0.5 (pred vx, column 1) and 2
+    // (ref vx, column 2); action std 0.25 (column 0). SDs 0.1 and 0.3 m/s.
+    let script = "import torch\n\
+                  from scenecast_train.train import perturbed_lateral_speeds\n\
+                  g = torch.Generator().manual_seed(5)\n\
+                  n = 200000\n\
+                  cs, acs = torch.tensor([1.0, 0.5, 2.0]), torch.tensor([0.25, 1.0])\n\
+                  c0, a0 = torch.randn(n, 3, generator=g), torch.randn(n, 2, generator=g)\n\
+                  c0k, a0k = c0.clone(), a0.clone()\n\
+                  c, a = perturbed_lateral_speeds(c0, a0, [(1, 0, 0.1), (2, None, 0.3)], cs, acs, g)\n\
+                  ep, er = (c[:, 1] - c0[:, 1]) * 0.5, (c[:, 2] - c0[:, 2]) * 2.0\n\
+                  nxt = (c[:, 1] * 0.5 + a[:, 0] * 0.25) - (c0[:, 1] * 0.5 + a0[:, 0] * 0.25)\n\
+                  print([float(ep.std()), float(er.std()), float(nxt.abs().max()), \
+                         float((c[:, 0] - c0[:, 0]).abs().max()), float((a[:, 1] - a0[:, 1]).abs().max()), \
+                         float((c0 - c0k).abs().max() + (a0 - a0k).abs().max())])\n";
+    let out = common::run_ok(
+        Command::new("python3")
+            .args(["-c", script])
+            .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/training")),
+        "perturbed_lateral_speeds",
+    );
+    let v: Vec<f64> = serde_json::from_str(String::from_utf8_lossy(&out.stdout).trim()).unwrap();
+    assert!((v[0] / 0.1 - 1.0).abs() < 0.01, "pred sd {}", v[0]);
+    assert!((v[1] / 0.3 - 1.0).abs() < 0.01, "ref sd {}", v[1]);
+    assert!(v[2] < 1e-5, "next pred speed moved by {}", v[2]);
+    assert!(v[3] == 0.0 && v[4] == 0.0, "other columns moved: {v:?}");
+    assert!(
+        v[5] == 0.0,
+        "the batch itself was changed in place: {}",
+        v[5]
+    );
+}

@@ -7,6 +7,7 @@ train and validation loss; training stops early when validation stops improving.
 """
 import argparse
 import datetime
+import hashlib
 import json
 import math
 import os
@@ -140,6 +141,32 @@ def perturbed_ttlc(t_remaining, scale, gen):
     return (t_remaining + err).clamp(DT_S, MAX_TTLC_S)
 
 
+def perturbed_lateral_speeds(cond, act, cols, c_std, a_std, gen):
+    """Copies of a batch's normalised condition and action with lateral speeds off their truth,
+    as a tracker's error or a roll-out's drift leaves them: for each (condition column, action
+    column or None, SD) the column gets an error of that SD (m/s), and the action column, if
+    any, the opposite error, so that speed + action is still the next true speed."""
+    cond, act = cond.clone(), act.clone()
+    for ci, ai, sd in cols:
+        e = sd * torch.randn(len(cond), generator=gen)
+        cond[:, ci] += e / float(c_std[ci])
+        if ai is not None:
+            act[:, ai] -= e / float(a_std[ai])
+    return cond, act
+
+
+def weights_digest(model_dir, files):
+    """SHA-256 over a model directory's network files (names and bytes, in name order): part of
+    the model version, so that two trainings of one day on the same data differ where they serve
+    differently."""
+    h = hashlib.sha256()
+    for name in sorted(files):
+        h.update(name.encode() + b"\0")
+        with open(os.path.join(model_dir, name), "rb") as f:
+            h.update(f.read())
+    return h.hexdigest()
+
+
 def area_weights(counts, keep_share=None):
     """Loss weight of a row of each area, from the fit rows' counts per area, scaled to mean 1
     over those rows: the inverse frequency (every area the same total weight), or with
@@ -264,7 +291,14 @@ def train_cvae(root, name, layout, args, rng):
         C_val = C.clone()
         C_val[:, -1] = noisy_t(slice(None))
 
-    vx_cols = [(names.index("vx_pred"), 0), (names.index("vx_ref"), 2)] if layout == "lateral" else []
+    # (condition column, action column or None, SD) of the lateral speeds trained off their
+    # truth. The predicted vehicle's action takes its speed back to the next true one; the
+    # reference's error is a nuisance the decoder learns not to lean on, since a taught
+    # correction made the simulated references, which hold their lane, wander (docs/motion-models.md).
+    vx_cols = []
+    if layout == "lateral":
+        vx_cols = [(names.index("vx_pred"), 0, args.vx_noise), (names.index("vx_ref"), None, args.vx_noise_ref)]
+        vx_cols = [c for c in vx_cols if c[2] > 0]
 
     def loss_of(rows):
         cond, act = C[rows], Act[rows]
@@ -274,14 +308,8 @@ def train_cvae(root, name, layout, args, rng):
                 cond[:, -1] = noisy_t(rows)
             else:
                 cond = C_val[rows]
-        if args.vx_noise > 0 and vx_cols and model.training:
-            # A lateral speed off by e in the condition (a tracker's error, a roll-out's drift),
-            # and the action that takes it back to the next true speed.
-            cond, act = cond.clone(), act.clone()
-            for ci, ai in vx_cols:
-                e = args.vx_noise * torch.randn(len(rows), generator=gen)
-                cond[:, ci] += e / float(c_std[ci])
-                act[:, ai] -= e / float(a_std[ai])
+        if vx_cols and model.training:
+            cond, act = perturbed_lateral_speeds(cond, act, vx_cols, c_std, a_std, gen)
         recon, mu, logvar = model(cond, act)
         return cvae_loss(recon, act, mu, logvar)[0]
 
@@ -342,11 +370,13 @@ def main():
                     help="yield and pass decoders (lateral state): train on T_j with an error of S x the time "
                          "to the crossing, as a T drawn from SIMP has (0.3: SIMP's spread of about 1.2 s "
                          "4 s before a crossing); 0 trains on the true T")
-    ap.add_argument("--vx-noise", type=float, default=0.0, metavar="SIGMA",
-                    help="experimental, not used for the bundled models (docs/motion-models.md): train the lateral-state "
-                         "decoders with the lateral speeds in the condition off by an error of SD SIGMA (m/s) and the "
-                         "action that takes them back; better served roll-outs, but a what-if's given T no longer moves "
-                         "the vehicle")
+    ap.add_argument("--vx-noise", type=float, default=0.1, metavar="SIGMA",
+                    help="lateral-state decoders: train with the predicted vehicle's lateral speed in the condition "
+                         "off by an error of SD SIGMA (m/s), as a tracker's error or a roll-out's drift leaves it, and "
+                         "the action that takes it back to the next true speed (docs/motion-models.md); 0: clean rows")
+    ap.add_argument("--vx-noise-ref", type=float, default=0.2, metavar="SIGMA",
+                    help="lateral-state decoders: the reference vehicle's lateral speed off by an error of SD SIGMA "
+                         "(m/s) with its action unchanged, a nuisance the decoders learn not to lean on; 0: clean rows")
     ap.add_argument("--max-steps", type=int, default=0, help="stop each model after this many steps (tests)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--paper-state", action=argparse.BooleanOptionalAction, default=True,
@@ -365,7 +395,7 @@ def main():
         ap.error("--keep-share S needs --area-balance weights|sampling and 0 < S < 1")
     if args.simp_only and not args.init_from:
         ap.error("--simp-only needs --init-from (the decoders come from there)")
-    for flag, v in (("--ttlc-noise", args.ttlc_noise), ("--vx-noise", args.vx_noise)):
+    for flag, v in (("--ttlc-noise", args.ttlc_noise), ("--vx-noise", args.vx_noise), ("--vx-noise-ref", args.vx_noise_ref)):
         if v < 0 or not math.isfinite(v):
             ap.error(f"{flag} needs a finite value >= 0")
     if args.decoders_only and (not args.init_from or args.simp_only):
@@ -410,7 +440,7 @@ def main():
         decoders, paper_decoders, given_t_decoders, copied = finetune.copy_decoders(args.init_from, args.out)
         gold.update(copied["golden"])
         training.update(copied["training"])
-    exact = argparse.Namespace(**{**vars(args), "ttlc_noise": 0.0, "vx_noise": 0.0})
+    exact = argparse.Namespace(**{**vars(args), "ttlc_noise": 0.0, "vx_noise": 0.0, "vx_noise_ref": 0.0})
     for kind, name in sets:
         layout = "paper" if kind == "paper" else "lateral"
         dec, info, te = train_cvae(args.data, name, layout, exact if kind == "given_t" else args, rng)
@@ -429,9 +459,11 @@ def main():
     for name, g in gold.items():
         with open(os.path.join(args.out, "golden", f"{name}.json"), "w") as f:
             json.dump(g, f)
+    networks = ["simp.onnx"] + [d["file"] for m in (decoders, paper_decoders, given_t_decoders) for d in m.values()]
     manifest = {
         "schema_version": summary["schema_version"],
-        "model_version": f"trained-{datetime.date.today().isoformat()}-{summary['data_sha256'][:8]}-s{args.seed}",
+        "model_version": f"trained-{datetime.date.today().isoformat()}-{summary['data_sha256'][:8]}-s{args.seed}"
+                         f"-w{weights_digest(args.out, networks)[:8]}",
         "trained": True,
         "feature_names": summary["feature_names"],
         "simp": {"file": "simp.onnx", "input": "features", "output": "simp_out", "n_areas": N_AREAS,
