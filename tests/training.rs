@@ -215,19 +215,9 @@ fn decoders_only_keeps_the_bundled_simp_and_its_calibration() {
 #[test]
 fn area_weights_balance_uniformly_or_to_the_road() {
     let script = "from scenecast_train.train import area_weights\n\
-                  print(area_weights([10, 0, 0, 10, 80]).tolist())\n\
-                  print(area_weights([10, 0, 0, 10, 80], keep_share=0.9).tolist())\n";
-    let out = common::run_ok(
-        Command::new("python3")
-            .args(["-c", script])
-            .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/training")),
-        "area_weights",
-    );
-    let text = String::from_utf8_lossy(&out.stdout);
-    let rows: Vec<Vec<f64>> = text
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
+                  print([area_weights([10, 0, 0, 10, 80]).tolist(), \
+                         area_weights([10, 0, 0, 10, 80], keep_share=0.9).tolist()])\n";
+    let rows: Vec<Vec<f64>> = python_json(script, "area_weights");
     // Uniform: each present area gets a third of the weight of 100 rows.
     // Road balance: keep 0.9 of it (80 rows at 1.125), the 20 lane-change rows 0.1 (0.5 each).
     let expected = [
@@ -255,13 +245,7 @@ fn perturbed_ttlc_has_the_documented_spread_and_bounds() {
                   c = perturbed_ttlc(torch.full((400000,), 0.2), 1.0, g)\n\
                   print([float(e.mean()), float(e.std()), float(c.min()), float(c.max()), \
                          float((c == c.min()).float().mean())])\n";
-    let out = common::run_ok(
-        Command::new("python3")
-            .args(["-c", script])
-            .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/training")),
-        "perturbed_ttlc",
-    );
-    let v: Vec<f64> = serde_json::from_str(String::from_utf8_lossy(&out.stdout).trim()).unwrap();
+    let v = python_json::<Vec<f64>>(script, "perturbed_ttlc");
     let sd = 0.05 * (25.0f64 + 20.0 + 16.0 / 3.0).sqrt();
     assert!(v[0].abs() < 0.003, "mean error {}", v[0]);
     assert!((v[1] / sd - 1.0).abs() < 0.01, "sd {} against {sd}", v[1]);
@@ -293,13 +277,7 @@ fn perturbed_lateral_speeds_keep_the_next_true_speed() {
                   print([float(ep.std()), float(er.std()), float(nxt.abs().max()), \
                          float((c[:, 0] - c0[:, 0]).abs().max()), float((a[:, 1] - a0[:, 1]).abs().max()), \
                          float((c0 - c0k).abs().max() + (a0 - a0k).abs().max())])\n";
-    let out = common::run_ok(
-        Command::new("python3")
-            .args(["-c", script])
-            .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/training")),
-        "perturbed_lateral_speeds",
-    );
-    let v: Vec<f64> = serde_json::from_str(String::from_utf8_lossy(&out.stdout).trim()).unwrap();
+    let v = python_json::<Vec<f64>>(script, "perturbed_lateral_speeds");
     assert!((v[0] / 0.1 - 1.0).abs() < 0.01, "pred sd {}", v[0]);
     assert!((v[1] / 0.3 - 1.0).abs() < 0.01, "ref sd {}", v[1]);
     assert!(v[2] < 1e-5, "next pred speed moved by {}", v[2]);
@@ -309,4 +287,15 @@ fn perturbed_lateral_speeds_keep_the_next_true_speed() {
         "the batch itself was changed in place: {}",
         v[5]
     );
+}
+
+/// Runs a Python snippet in training/ and parses the JSON it prints.
+fn python_json<T: serde::de::DeserializeOwned>(script: &str, what: &str) -> T {
+    let out = common::run_ok(
+        Command::new("python3")
+            .args(["-c", script])
+            .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/training")),
+        what,
+    );
+    serde_json::from_str(String::from_utf8_lossy(&out.stdout).trim()).unwrap()
 }
