@@ -34,9 +34,16 @@ def by_event_split(event, fraction, seed):
 
 
 def decoder_entries(manifest):
-    """Every decoder a model manifest lists, as (key, spec): the served ones by model name, the
-    paper-state ones as `<model>_paper`, the given-T ones as `<model>_given_t` (the keys of
-    the manifest's golden files and training records)."""
-    return (list(manifest["decoders"].items())
-            + [(f"{n}_paper", s) for n, s in manifest.get("paper_decoders", {}).items()]
-            + [(f"{n}_given_t", s) for n, s in manifest.get("given_t_decoders", {}).items()])
+    """Every decoder a model manifest lists, as (key, model name, spec). The key is the model
+    name for the served ones, `<model>_paper` for the paper-state ones and `<model>_given_t` for
+    the given-T ones: the keys of the manifest's golden files and training records."""
+    return ([(n, n, s) for n, s in manifest["decoders"].items()]
+            + [(f"{n}_paper", n, s) for n, s in manifest.get("paper_decoders", {}).items()]
+            + [(f"{n}_given_t", n, s) for n, s in manifest.get("given_t_decoders", {}).items()])
+
+
+def write_manifest(model_dir, manifest):
+    """Writes `model_dir/manifest.json` in the layout `scenecast calibrate --write` keeps (two
+    spaces, a final newline), so that a retrained directory diffs cleanly against the bundled one."""
+    with open(os.path.join(model_dir, "manifest.json"), "w") as f:
+        f.write(json.dumps(manifest, indent=2, ensure_ascii=False) + "\n")

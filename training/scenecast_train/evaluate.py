@@ -36,8 +36,7 @@ def main():
     d = load("simp")
     run = lambda x: torch.as_tensor(simp.run(None, {"features": x.numpy()})[0])
     out["simp"] = simp_metrics(run, d, manifest["simp"]["n_components"])
-    for key, spec in data.decoder_entries(manifest):
-        name = key.removesuffix("_paper").removesuffix("_given_t")
+    for key, name, spec in data.decoder_entries(manifest):
         d = load("cvae", name, spec["layout"])
         if not len(d["action"]):
             out[key] = {"rows": 0}

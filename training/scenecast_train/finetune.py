@@ -73,7 +73,7 @@ def copy_decoders(src, out):
     with open(os.path.join(src, "manifest.json")) as f:
         manifest = json.load(f)
     golden, training = {}, {}
-    for key, spec in data.decoder_entries(manifest):
+    for key, _, spec in data.decoder_entries(manifest):
         shutil.copyfile(os.path.join(src, spec["file"]), os.path.join(out, spec["file"]))
         with open(os.path.join(src, manifest["golden"][key])) as f:
             golden[key] = json.load(f)

@@ -34,8 +34,7 @@ def main():
         raise SystemExit(f"{args.models} was trained on data {trained_on}, not {summary['data_sha256']}")
     manifest["training_ranges"] = feature_ranges(data.simp(args.data, "train")["features"],
                                                  summary["feature_names"])
-    with open(path, "w") as f:
-        json.dump(manifest, f, indent=1)
+    data.write_manifest(args.models, manifest)
     print(f"wrote training_ranges into {path}")
 
 

@@ -27,6 +27,9 @@ LATENT = 3
 DT_S, HORIZON_S, MAX_TTLC_S = 0.1, 4.0, 10.0
 # The models that also get a decoder for a given T (a what-if's override).
 GIVEN_T_MODELS = ["yield", "pass"]
+# The options that train decoders on rows perturbed off their truth; the given-T decoders get
+# every one of them at 0.
+NOISE_OPTIONS = ("ttlc_noise", "vx_noise", "vx_noise_ref")
 # What the four action columns are in each state layout (crates/core/src/features.rs, docs/motion-models.md):
 # the lateral layout mirrors lateral quantities into the direction of the move.
 ACTION_COLUMNS = {
@@ -155,12 +158,12 @@ def perturbed_lateral_speeds(cond, act, cols, c_std, a_std, gen):
     return cond, act
 
 
-def weights_digest(model_dir, files):
-    """SHA-256 over a model directory's network files (names and bytes, in name order): part of
+def weights_digest(model_dir, manifest):
+    """SHA-256 over the network files `manifest` lists (names and bytes, in name order): part of
     the model version, so that two trainings of one day on the same data differ where they serve
     differently."""
     h = hashlib.sha256()
-    for name in sorted(files):
+    for name in sorted([manifest["simp"]["file"]] + [s["file"] for _, _, s in data.decoder_entries(manifest)]):
         h.update(name.encode() + b"\0")
         with open(os.path.join(model_dir, name), "rb") as f:
             h.update(f.read())
@@ -395,9 +398,9 @@ def main():
         ap.error("--keep-share S needs --area-balance weights|sampling and 0 < S < 1")
     if args.simp_only and not args.init_from:
         ap.error("--simp-only needs --init-from (the decoders come from there)")
-    for flag, v in (("--ttlc-noise", args.ttlc_noise), ("--vx-noise", args.vx_noise), ("--vx-noise-ref", args.vx_noise_ref)):
-        if v < 0 or not math.isfinite(v):
-            ap.error(f"{flag} needs a finite value >= 0")
+    for k in NOISE_OPTIONS:
+        if getattr(args, k) < 0 or not math.isfinite(getattr(args, k)):
+            ap.error(f"--{k.replace('_', '-')} needs a finite value >= 0")
     if args.decoders_only and (not args.init_from or args.simp_only):
         ap.error("--decoders-only needs --init-from (SIMP comes from there) and excludes --simp-only")
     if args.init_from and os.path.exists(args.out) and os.path.samefile(args.init_from, args.out):
@@ -440,7 +443,7 @@ def main():
         decoders, paper_decoders, given_t_decoders, copied = finetune.copy_decoders(args.init_from, args.out)
         gold.update(copied["golden"])
         training.update(copied["training"])
-    exact = argparse.Namespace(**{**vars(args), "ttlc_noise": 0.0, "vx_noise": 0.0, "vx_noise_ref": 0.0})
+    exact = argparse.Namespace(**{**vars(args), **dict.fromkeys(NOISE_OPTIONS, 0.0)})
     for kind, name in sets:
         layout = "paper" if kind == "paper" else "lateral"
         dec, info, te = train_cvae(args.data, name, layout, exact if kind == "given_t" else args, rng)
@@ -459,11 +462,9 @@ def main():
     for name, g in gold.items():
         with open(os.path.join(args.out, "golden", f"{name}.json"), "w") as f:
             json.dump(g, f)
-    networks = ["simp.onnx"] + [d["file"] for m in (decoders, paper_decoders, given_t_decoders) for d in m.values()]
     manifest = {
         "schema_version": summary["schema_version"],
-        "model_version": f"trained-{datetime.date.today().isoformat()}-{summary['data_sha256'][:8]}-s{args.seed}"
-                         f"-w{weights_digest(args.out, networks)[:8]}",
+        "model_version": None,  # set below, from the files the manifest lists
         "trained": True,
         "feature_names": summary["feature_names"],
         "simp": {"file": "simp.onnx", "input": "features", "output": "simp_out", "n_areas": N_AREAS,
@@ -485,8 +486,9 @@ def main():
             "models": training,
         },
     }
-    with open(os.path.join(args.out, "manifest.json"), "w") as f:
-        json.dump(manifest, f, indent=1)
+    manifest["model_version"] = (f"trained-{datetime.date.today().isoformat()}-{summary['data_sha256'][:8]}"
+                                 f"-s{args.seed}-w{weights_digest(args.out, manifest)[:8]}")
+    data.write_manifest(args.out, manifest)
     log(f"wrote {args.out} in {time.time() - t0:.0f} s")
     log(json.dumps({k: v.get("held_out") for k, v in training.items()}, indent=1))
 
