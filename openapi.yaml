@@ -390,7 +390,7 @@ components:
       properties:
         ttlc: { type: integer, description: 'TTLC draws outside [dt, max_ttlc] redrawn.' }
         ttlc_clamped: { type: integer }
-        step: { type: integer, description: 'Infeasible actions redrawn.' }
+        step: { type: integer, description: 'Infeasible actions redrawn (past a kinematic limit, a negative speed, an overlap, or a vehicle leaving the road or drifting towards its edge faster than it could stop).' }
         step_clamped: { type: integer, description: 'Actions clamped into the limits after redraws ran out.' }
         overlap: { type: integer, description: 'Trajectories redrawn because the two vehicles overlapped.' }
         final_state: { type: integer, description: 'Trajectories redrawn by the final-state density check.' }

@@ -153,7 +153,7 @@ fn trained_models_carry_an_inserted_vehicle_on_in_its_target_lane() {
     let models = scenecast::tract::load_models(&dir).unwrap();
     assert!(models.manifest.trained, "the bundled models are trained");
     // P 0.6 m right of the mark into lane 1, moving left at 1 m/s, passing car 2 (30 m
-    // behind); T ~ 0.6 s. Lane 1 is [0, 3.6].
+    // behind); T ~ 0.6 s. Lane 1 is [0, 3.6], the road's left edge at 0.
     let scene = json!({
         "road": {"lane_markings": [0.0, 3.6, 7.2, 10.8]},
         "vehicles": [
@@ -169,16 +169,20 @@ fn trained_models_carry_an_inserted_vehicle_on_in_its_target_lane() {
         scene,
         Area::LeftAhead,
         0.6,
-        32,
+        256,
         &SamplerOptions::default(),
     );
-    assert_eq!(out.samples.len(), 32);
+    assert_eq!(out.samples.len(), 256);
     for s in &out.samples {
         assert_eq!(s.pred.len(), 40);
         let k = s.insertion_step.expect("every sample inserts");
         assert!((6..=20).contains(&k), "inserted at step {k}");
+        // In lane 1 with its 1.8 m body on the road (the sampler's road-edge check): a decoder
+        // that carries the insertion's sideways speed on would otherwise leave it. A clamped
+        // last braking step may overshoot by a few millimetres (half its speed times dt).
         let end = s.pred[39][0];
-        assert!((0.0..3.6).contains(&end), "ends at x = {end}");
+        assert!((0.89..3.6).contains(&end), "ends at x = {end}");
+        assert!(s.pred.iter().all(|q| q[0] >= 0.89), "{:?}", s.pred);
         // The reference stays in lane 1 behind P.
         let r = s.reference[39];
         assert!((0.0..3.6).contains(&r[0]) && r[1] < s.pred[39][1], "{r:?}");

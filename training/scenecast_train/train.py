@@ -373,13 +373,13 @@ def main():
                     help="yield and pass decoders (lateral state): train on T_j with an error of S x the time "
                          "to the crossing, as a T drawn from SIMP has (0.3: SIMP's spread of about 1.2 s "
                          "4 s before a crossing); 0 trains on the true T")
-    ap.add_argument("--vx-noise", type=float, default=0.0, metavar="SIGMA",
-                    help="experimental, not used for the bundled models (docs/motion-models.md): train the lateral-state "
-                         "decoders with the predicted vehicle's lateral speed in the condition off by an error of SD "
-                         "SIGMA (m/s) and the action that takes it back to the next true speed")
-    ap.add_argument("--vx-noise-ref", type=float, default=0.0, metavar="SIGMA",
-                    help="experimental: the reference vehicle's lateral speed off by an error of SD SIGMA (m/s) with "
-                         "its action unchanged, a nuisance the decoders learn not to lean on")
+    ap.add_argument("--vx-noise", type=float, default=0.1, metavar="SIGMA",
+                    help="lateral-state decoders: train with the predicted vehicle's lateral speed in the condition "
+                         "off by an error of SD SIGMA (m/s) and the action that takes it back to the next true speed "
+                         "(docs/motion-models.md); 0 trains on clean rows")
+    ap.add_argument("--vx-noise-ref", type=float, default=0.2, metavar="SIGMA",
+                    help="the reference vehicle's lateral speed off by an error of SD SIGMA (m/s) with its action "
+                         "unchanged, a nuisance the decoders learn not to lean on; 0 trains on clean rows")
     ap.add_argument("--max-steps", type=int, default=0, help="stop each model after this many steps (tests)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--paper-state", action=argparse.BooleanOptionalAction, default=True,

@@ -281,6 +281,8 @@ pub struct InsertionArea {
     pub target_lane_centre: f64,
     /// The lane mark P crosses (lateral), for lane-change areas.
     pub crossing_mark: Option<f64>,
+    /// The road's outer edges (lateral, m), left then right, which the roll-outs stay within.
+    pub road_edges: (f64, f64),
 }
 
 impl InsertionArea {
@@ -321,6 +323,8 @@ pub struct LaneGeometry {
 /// P's five insertion areas, in area order.
 pub fn insertion_areas(scene: &Scene, p: &Vehicle, n: &Neighbours) -> [InsertionArea; N_AREAS] {
     let road = &scene.road;
+    let m = road.markings();
+    let road_edges = (m[0], m[m.len() - 1]);
     let virtual_at = |x: f64, dy: f64| Agent {
         id: None,
         x,
@@ -355,6 +359,7 @@ pub fn insertion_areas(scene: &Scene, p: &Vehicle, n: &Neighbours) -> [Insertion
             observed: [None, None],
             target_lane_centre: centre,
             crossing_mark: None,
+            road_edges,
         };
         if !exists_lane {
             return masked("no lane on that side");
@@ -370,6 +375,7 @@ pub fn insertion_areas(scene: &Scene, p: &Vehicle, n: &Neighbours) -> [Insertion
                 observed: [n.car4, None],
                 target_lane_centre: centre,
                 crossing_mark: Some(mark),
+                road_edges,
             },
             (Some(r), _) => InsertionArea {
                 area,
@@ -381,6 +387,7 @@ pub fn insertion_areas(scene: &Scene, p: &Vehicle, n: &Neighbours) -> [Insertion
                 observed: [n.car4, if is_yield { behind } else { ahead }],
                 target_lane_centre: centre,
                 crossing_mark: Some(mark),
+                road_edges,
             },
         }
     };
@@ -397,6 +404,7 @@ pub fn insertion_areas(scene: &Scene, p: &Vehicle, n: &Neighbours) -> [Insertion
             observed: [None, None],
             target_lane_centre: road.lane_centre(p.lane),
             crossing_mark: None,
+            road_edges,
         },
     ]
 }

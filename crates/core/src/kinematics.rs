@@ -1,6 +1,10 @@
 //! The state transition s_{t+1} = f(a_t, s_t) (linear, paper Section III-C) and the feasibility
 //! check of Algorithm 1.
 //!
+//! Besides the limits on speeds and accelerations, a step must keep both vehicles on the road:
+//! a vehicle whose body would end past an outer edge, or that could no longer stop its lateral
+//! motion before one at `max_lateral_accel`, is refused (unless it moves back towards the road).
+//!
 //! An action is a = {lateral move of P, dv_pred, lateral move of the reference, dv_ref} over one
 //! step of `dt` seconds, in the road frame. The lateral move is read as the decoder's layout
 //! says ([`ActionKind`]): a displacement (the paper) or a change of lateral velocity, the
@@ -80,15 +84,26 @@ pub enum Infeasible {
     NegativeSpeed,
     /// The two vehicles would overlap.
     Overlap,
+    /// A vehicle would leave the road, or could no longer stop before its edge.
+    OffRoad,
 }
 
-/// Footprint of the two vehicles, for the overlap test.
+/// Footprint of the two vehicles and the road they drive on, for the overlap and road tests.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Footprints {
     /// P's length and width (m).
     pub pred: (f64, f64),
     /// Reference's length and width (m).
     pub reference: (f64, f64),
+    /// The road's outer edges (lateral, m), left then right.
+    pub road: (f64, f64),
+}
+
+/// How far (m) the body of a vehicle of width `w` centred at `x` sticks out past the road's
+/// edges (0 on the road). On a road narrower than the vehicle, past its middle.
+pub fn off_road(x: f64, w: f64, (left, right): (f64, f64)) -> f64 {
+    let half = (0.5 * w).min(0.5 * (right - left));
+    (left + half - x).max(x - (right - half)).max(0.0)
 }
 
 /// Whether two vehicle rectangles (front position y, centre x) overlap.
@@ -158,10 +173,45 @@ impl Limits {
         if next.pred.v < 0.0 || next.reference.v < 0.0 {
             return Err(Infeasible::NegativeSpeed);
         }
+        let leaves = |now: &VehicleState, then: &VehicleState, (_, w): (f64, f64)| {
+            self.leaves_road(now, then, w, fp.road, kind)
+        };
+        if leaves(&s.pred, &next.pred, fp.pred)
+            || (reference.is_none() && leaves(&s.reference, &next.reference, fp.reference))
+        {
+            return Err(Infeasible::OffRoad);
+        }
         if overlaps(&next, fp) {
             return Err(Infeasible::Overlap);
         }
         Ok(next)
+    }
+
+    /// Where a vehicle's centre comes to rest laterally if it brakes its lateral speed at
+    /// `max_lateral_accel` from state `s`; a displacement action can stop at once.
+    fn lateral_stop(&self, s: &VehicleState, kind: ActionKind) -> f64 {
+        match kind {
+            ActionKind::Displacement => s.x,
+            ActionKind::LateralVelocityChange => {
+                s.x + s.vx * s.vx.abs() / (2.0 * self.max_lateral_accel)
+            }
+        }
+    }
+
+    /// Whether the move from `now` to `then` takes a vehicle of width `w` (further) off the
+    /// road: where it could stop afterwards sticks out more than where it could stop before.
+    /// Measuring at the stopping point refuses a sideways drift while it can still be braked,
+    /// not only once the body is over the edge.
+    pub fn leaves_road(
+        &self,
+        now: &VehicleState,
+        then: &VehicleState,
+        w: f64,
+        road: (f64, f64),
+        kind: ActionKind,
+    ) -> bool {
+        let out = |s| off_road(self.lateral_stop(s, kind), w, road);
+        out(then) > out(now) + 1e-9
     }
 
     /// One vehicle's move from `now` to `then` by speed change `dv` and lateral move `lat`.
@@ -189,25 +239,47 @@ impl Limits {
         Ok(())
     }
 
-    /// Clamps a road-frame action into the kinematic limits (used once redraws are exhausted);
-    /// overlap cannot be clamped away and is left to the whole-trajectory redraw.
-    pub fn clamp(&self, s: &JointState, a: &[f32; 4], kind: ActionKind, dt: f64) -> [f32; 4] {
+    /// Clamps a road-frame action into the kinematic limits and onto the road (used once
+    /// redraws are exhausted); overlap cannot be clamped away and is left to the
+    /// whole-trajectory redraw.
+    pub fn clamp(
+        &self,
+        s: &JointState,
+        a: &[f32; 4],
+        kind: ActionKind,
+        dt: f64,
+        fp: &Footprints,
+    ) -> [f32; 4] {
         let vmax = self.max_lateral_speed;
-        let lat = |now: &VehicleState, l: f64| match kind {
-            ActionKind::Displacement => l.clamp(-vmax * dt, vmax * dt),
-            ActionKind::LateralVelocityChange => {
-                let d = self.max_lateral_accel * dt;
-                let vx = (now.vx + l)
-                    .clamp(now.vx - d, now.vx + d)
-                    .clamp(-vmax, vmax);
-                vx - now.vx
+        let lat = |now: &VehicleState, l: f64, w: f64| {
+            let l = match kind {
+                ActionKind::Displacement => l.clamp(-vmax * dt, vmax * dt),
+                ActionKind::LateralVelocityChange => {
+                    let d = self.max_lateral_accel * dt;
+                    let vx = (now.vx + l)
+                        .clamp(now.vx - d, now.vx + d)
+                        .clamp(-vmax, vmax);
+                    vx - now.vx
+                }
+            };
+            if !self.leaves_road(now, &advance(now, l, 0.0, kind, dt), w, fp.road, kind) {
+                return l;
+            }
+            // Off the road otherwise: stay put (displacement), or brake the lateral speed as
+            // hard as the limit allows, which keeps the stopping point where it was.
+            match kind {
+                ActionKind::Displacement => 0.0,
+                ActionKind::LateralVelocityChange => {
+                    let d = self.max_lateral_accel * dt;
+                    -now.vx.clamp(-d, d)
+                }
             }
         };
         let dv = |v: f64, dv: f64| dv.clamp(-self.max_decel * dt, self.max_accel * dt).max(-v);
         [
-            lat(&s.pred, a[0] as f64) as f32,
+            lat(&s.pred, a[0] as f64, fp.pred.1) as f32,
             dv(s.pred.v, a[1] as f64) as f32,
-            lat(&s.reference, a[2] as f64) as f32,
+            lat(&s.reference, a[2] as f64, fp.reference.1) as f32,
             dv(s.reference.v, a[3] as f64) as f32,
         ]
     }
@@ -233,9 +305,11 @@ mod tests {
             },
         }
     }
+    /// Three lanes of 3.5 m: the road spans [0, 10.5].
     const FP: Footprints = Footprints {
         pred: (4.5, 1.8),
         reference: (4.5, 1.8),
+        road: (0.0, 10.5),
     };
     const D: ActionKind = ActionKind::Displacement;
     const V: ActionKind = ActionKind::LateralVelocityChange;
@@ -318,10 +392,10 @@ mod tests {
             l.check(&beside, &[0.0; 4], D, 0.1, &FP).err(),
             Some(Infeasible::Overlap)
         );
-        let c = l.clamp(&slow, &[0.5, -0.9, -0.5, 0.9], D, 0.1);
+        let c = l.clamp(&slow, &[0.5, -0.9, -0.5, 0.9], D, 0.1, &FP);
         assert_eq!(c, [0.3, -0.05, -0.3, 0.4]);
         // Velocity changes clamp to 0.4 m/s per step, then to the speed limit.
-        let c = l.clamp(&fast, &[0.9, 0.0, -0.9, 0.0], V, 0.1);
+        let c = l.clamp(&fast, &[0.9, 0.0, -0.9, 0.0], V, 0.1, &FP);
         assert!(
             (c[0] - 0.1).abs() < 1e-6 && (c[2] + 0.4).abs() < 1e-6,
             "{c:?}"
@@ -356,6 +430,56 @@ mod tests {
             ..fixed
         };
         assert_eq!(err([0.0; 4], &on_p), Some(Infeasible::Overlap));
+    }
+
+    #[test]
+    fn road_edges_by_hand() {
+        // A 1.8 m wide body stays on [0, 10.5] while its centre is in [0.9, 9.6].
+        assert_eq!(off_road(5.0, 1.8, FP.road), 0.0);
+        assert!((off_road(0.5, 1.8, FP.road) - 0.4).abs() < 1e-12);
+        assert!((off_road(10.0, 1.8, FP.road) - 0.4).abs() < 1e-12);
+        // Narrower than the body: measured from the road's middle.
+        assert!((off_road(1.0, 1.8, (0.0, 1.0)) - 0.5).abs() < 1e-12);
+        let l = Limits::default();
+        let near = |x: f64, vx: f64| JointState {
+            pred: VehicleState { x, vx, ..s0().pred },
+            ..s0()
+        };
+        // Displacement: P at 9.5 m moving 0.2 m right would put its body 0.1 m over the edge.
+        let err = |s: &JointState, a: [f32; 4], k| l.check(s, &a, k, 0.1, &FP).err();
+        assert_eq!(
+            err(&near(9.5, 0.0), [0.2, 0.0, 0.0, 0.0], D),
+            Some(Infeasible::OffRoad)
+        );
+        assert_eq!(err(&near(9.5, 0.0), [0.05, 0.0, 0.0, 0.0], D), None);
+        // Velocity changes: at 9.0 m, 2 m/s to the right, holding its speed it moves to 9.2 m,
+        // from where braking at 4 m/s^2 takes 4 / 8 = 0.5 m: it stops at 9.7, past 9.6.
+        assert_eq!(err(&near(9.0, 2.0), [0.0; 4], V), Some(Infeasible::OffRoad));
+        // Braking by 0.39 m/s (3.9 m/s^2): it moves to 9.1805 at 1.61 m/s and stops at 9.50.
+        assert_eq!(err(&near(9.0, 2.0), [-0.39, 0.0, 0.0, 0.0], V), None);
+        // Already over the edge: moving back is allowed, moving further is not.
+        assert_eq!(err(&near(0.5, 0.0), [0.1, 0.0, 0.0, 0.0], V), None);
+        assert_eq!(
+            err(&near(0.5, 0.0), [-0.1, 0.0, 0.0, 0.0], V),
+            Some(Infeasible::OffRoad)
+        );
+        // The reference is checked too: from 1.0 m, 0.2 m left puts its body 0.1 m over.
+        let r_near = JointState {
+            reference: VehicleState {
+                x: 1.0,
+                ..s0().reference
+            },
+            ..s0()
+        };
+        assert_eq!(
+            err(&r_near, [0.0, 0.0, -0.2, 0.0], D),
+            Some(Infeasible::OffRoad)
+        );
+        // The clamp brakes instead: P's 2 m/s drops by the limit's 0.4 m/s.
+        let c = l.clamp(&near(9.0, 2.0), &[0.3, 0.0, 0.0, 0.0], V, 0.1, &FP);
+        assert!((c[0] + 0.4).abs() < 1e-6, "{c:?}");
+        let c = l.clamp(&near(9.5, 0.0), &[0.2, 0.0, 0.0, 0.0], D, 0.1, &FP);
+        assert_eq!(c[0], 0.0);
     }
 
     #[test]

@@ -372,7 +372,11 @@ impl TaskRun<'_, '_> {
 
     fn footprints(&self, role: Role) -> Footprints {
         let (pred, reference) = role.pair(self.fp_pred, self.fp_ref, self.fp_leader);
-        Footprints { pred, reference }
+        Footprints {
+            pred,
+            reference,
+            road: self.task.area.road_edges,
+        }
     }
 
     /// P's new leader when a pass inserts at step `k`: the reference's leader (at constant
@@ -615,12 +619,13 @@ impl Batch {
             let run = &mut runs[t];
             run.redraws.step_clamped += 1;
             let s = run.roll[i].joint(role);
-            let clamped = step.opts.limits.clamp(&s, &a, step.kind, DT);
+            let fp = run.footprints(role);
+            let clamped = step.opts.limits.clamp(&s, &a, step.kind, DT, &fp);
             let mut n = kinematics::step(&s, &clamped, step.kind, DT);
             if let Some(fixed) = run.fixed_partner(&run.roll[i], role, step.next_step) {
                 n.reference = fixed;
             }
-            if kinematics::overlaps(&n, &run.footprints(role)) {
+            if kinematics::overlaps(&n, &fp) {
                 run.roll[i].failure.get_or_insert(Failure::Overlap);
             }
             self.next[k] = Some(n);
