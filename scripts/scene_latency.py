@@ -71,11 +71,12 @@ def main():
     ap.add_argument("--frames", type=int, default=3, help="frames per file")
     ap.add_argument("--repeat", type=int, default=10)
     ap.add_argument("--port", type=int, default=8937)
+    ap.add_argument("--models", default=os.path.join(ROOT, "models"), help="model directory to serve")
     args = ap.parse_args()
     scenes = bodies(args.files, args.frames)
     if not scenes:
         sys.exit("no scene could be made from these files")
-    env = dict(os.environ, SCENECAST_WORKERS="1", SCENECAST_MODELS=os.path.join(ROOT, "models"))
+    env = dict(os.environ, SCENECAST_WORKERS="1", SCENECAST_MODELS=args.models)
     server = subprocess.Popen([BIN, "serve", "--host", "127.0.0.1", "--port", str(args.port)], env=env,
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     base = f"http://127.0.0.1:{args.port}"

@@ -133,8 +133,8 @@ pub fn overlaps(s: &JointState, fp: &Footprints) -> bool {
 }
 
 impl Limits {
-    /// Checks the kinematic limits of a road-frame action on both vehicles, then the overlap of
-    /// the resulting state. Returns the first violation found.
+    /// Checks the kinematic limits of a road-frame action on both vehicles, then that both stay
+    /// on the road, then the overlap of the resulting state. Returns the first violation found.
     pub fn check(
         &self,
         s: &JointState,
