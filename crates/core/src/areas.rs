@@ -323,8 +323,7 @@ pub struct LaneGeometry {
 /// P's five insertion areas, in area order.
 pub fn insertion_areas(scene: &Scene, p: &Vehicle, n: &Neighbours) -> [InsertionArea; N_AREAS] {
     let road = &scene.road;
-    let m = road.markings();
-    let road_edges = (m[0], m[m.len() - 1]);
+    let road_edges = road.edges();
     let virtual_at = |x: f64, dy: f64| Agent {
         id: None,
         x,

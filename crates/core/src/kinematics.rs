@@ -251,11 +251,12 @@ impl Limits {
         fp: &Footprints,
     ) -> [f32; 4] {
         let vmax = self.max_lateral_speed;
+        // The largest change of lateral speed in one step.
+        let d = self.max_lateral_accel * dt;
         let lat = |now: &VehicleState, l: f64, w: f64| {
             let l = match kind {
                 ActionKind::Displacement => l.clamp(-vmax * dt, vmax * dt),
                 ActionKind::LateralVelocityChange => {
-                    let d = self.max_lateral_accel * dt;
                     let vx = (now.vx + l)
                         .clamp(now.vx - d, now.vx + d)
                         .clamp(-vmax, vmax);
@@ -269,10 +270,7 @@ impl Limits {
             // hard as the limit allows, which keeps the stopping point where it was.
             match kind {
                 ActionKind::Displacement => 0.0,
-                ActionKind::LateralVelocityChange => {
-                    let d = self.max_lateral_accel * dt;
-                    -now.vx.clamp(-d, d)
-                }
+                ActionKind::LateralVelocityChange => -now.vx.clamp(-d, d),
             }
         };
         let dv = |v: f64, dv: f64| dv.clamp(-self.max_decel * dt, self.max_accel * dt).max(-v);

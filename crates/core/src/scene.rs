@@ -158,6 +158,11 @@ impl Road {
         &self.markings
     }
 
+    /// The road's outer edges (the first and last markings), left then right.
+    pub fn edges(&self) -> (f64, f64) {
+        (self.markings[0], self.markings[self.markings.len() - 1])
+    }
+
     /// Whether `lane` (1-based) exists.
     pub fn has_lane(&self, lane: u32) -> bool {
         lane >= 1 && lane <= self.lanes()
@@ -178,12 +183,11 @@ impl Road {
     /// Lane containing lateral position `x`, or `None` when `x` is off the road by more than
     /// [`ROAD_EDGE_TOLERANCE_M`]. Points on a marking belong to the lane on its right.
     pub fn lane_of(&self, x: f64) -> Option<u32> {
-        let n = self.markings.len();
-        if x < self.markings[0] - ROAD_EDGE_TOLERANCE_M
-            || x > self.markings[n - 1] + ROAD_EDGE_TOLERANCE_M
-        {
+        let (left, right) = self.edges();
+        if x < left - ROAD_EDGE_TOLERANCE_M || x > right + ROAD_EDGE_TOLERANCE_M {
             return None;
         }
+        let n = self.markings.len();
         let k = self.markings[1..n - 1]
             .iter()
             .take_while(|&&m| x >= m)
@@ -531,8 +535,8 @@ fn vehicle_lane(
                 "vehicle {} at x = {} m is outside the road [{}, {}] m",
                 id,
                 x,
-                road.markings()[0],
-                road.markings()[road.markings().len() - 1]
+                road.edges().0,
+                road.edges().1
             ),
         )
     })?;

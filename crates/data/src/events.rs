@@ -76,11 +76,8 @@ pub struct Traffic {
 
 /// Lane of a lateral position, clamped to the outer lanes when off the road.
 pub fn lane_clamped(road: &Road, x: f64) -> u32 {
-    road.lane_of(x).unwrap_or(if x < road.markings()[0] {
-        1
-    } else {
-        road.lanes()
-    })
+    road.lane_of(x)
+        .unwrap_or(if x < road.edges().0 { 1 } else { road.lanes() })
 }
 
 impl Traffic {
