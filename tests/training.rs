@@ -211,6 +211,185 @@ fn decoders_only_keeps_the_bundled_simp_and_its_calibration() {
     assert!(set.manifest.simp_calibration.is_some());
 }
 
+/// `--real-data` with `--folds`: the served decoders learn from every real window, one set per
+/// fold from every other fold only (`decoder_folds`), and `scenecast eval` on that real data
+/// rolls each window out with the set that never saw it; `--fold K` evaluates fold K alone.
+#[test]
+fn decoders_with_real_rows_are_evaluated_on_windows_they_never_saw() {
+    let dir = tempfile::tempdir().unwrap();
+    let sim = write_fixture(
+        dir.path(),
+        "sim",
+        &fleet(30, 12.0, |i| 15.0 + (i % 5) as f64, 0..120),
+    );
+    let prep_sim = dir.path().join("prep-sim");
+    scenecast::data::prepare::prepare(&[sim], None, &prep_sim, &Default::default()).unwrap();
+    let real: Vec<_> = [("fa", 12.0), ("fb", 14.0)]
+        .iter()
+        .map(|&(name, base)| {
+            write_fixture(
+                dir.path(),
+                name,
+                &fleet(24, 14.0, |i| base + (i % 3) as f64, 0..110),
+            )
+        })
+        .collect();
+    let prep_real = dir.path().join("prep-real");
+    let real_summary =
+        scenecast::data::prepare::prepare(&real, None, &prep_real, &Default::default()).unwrap();
+    let folds = dir.path().join("folds.json");
+    std::fs::write(&folds, r#"{"folds": [["fa"], ["fb"]]}"#).unwrap();
+
+    // The bundled models, calibrated on these folds (as the README's pipeline does).
+    let bundled = std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/models"));
+    let start = dir.path().join("start");
+    for sub in ["", "golden"] {
+        std::fs::create_dir_all(start.join(sub)).unwrap();
+        for e in std::fs::read_dir(bundled.join(sub)).unwrap() {
+            let e = e.unwrap();
+            if e.file_type().unwrap().is_file() {
+                std::fs::copy(e.path(), start.join(sub).join(e.file_name())).unwrap();
+            }
+        }
+    }
+    common::run_ok(
+        Command::new(env!("CARGO_BIN_EXE_scenecast"))
+            .args(["calibrate", "--write", "--data"])
+            .arg(&prep_real)
+            .arg("--models")
+            .arg(&start)
+            .arg("--folds")
+            .arg(&folds),
+        "calibrate",
+    );
+
+    let out = dir.path().join("models");
+    train(&[
+        "--data".as_ref(),
+        prep_sim.as_os_str(),
+        "--init-from".as_ref(),
+        start.as_os_str(),
+        "--decoders-only".as_ref(),
+        "--real-data".as_ref(),
+        prep_real.as_os_str(),
+        "--folds".as_ref(),
+        folds.as_os_str(),
+        "--max-steps".as_ref(),
+        "3".as_ref(),
+        "--cvae-epochs".as_ref(),
+        "1".as_ref(),
+        "--out".as_ref(),
+        out.as_os_str(),
+    ]);
+    assert_eq!(models_check::check_golden(&out), 10);
+    let manifest: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("manifest.json")).unwrap()).unwrap();
+    let spec = &manifest["decoder_folds"];
+    assert_eq!(
+        spec["data_sha256"].as_str(),
+        Some(real_summary.data_sha256.as_str())
+    );
+    assert_eq!(spec["folds"][1]["sources"], serde_json::json!(["fb"]));
+
+    // Real yield rows per source, counted independently of the trainer.
+    let count: Vec<u64> = python_json(
+        &format!(
+            "import json, numpy as np\n\
+             s = json.load(open({root:?} + '/summary.json'))\n\
+             ev = np.concatenate([np.load({root:?} + f'/cvae/yield/{{p}}/event.npy') for p in ('train', 'test')])\n\
+             src = [s['events'][e]['source'] for e in ev]\n\
+             print([sum(x.endswith(n + '.csv') for x in src) for n in ('fa', 'fb')])\n",
+            root = prep_real.display().to_string()
+        ),
+        "real rows per source",
+    );
+    assert!(count[0] > 0 && count[1] > 0, "{count:?}");
+    let models = &manifest["training"]["models"];
+    assert_eq!(
+        models["yield"]["real_rows"].as_u64(),
+        Some(count[0] + count[1])
+    );
+    // The paper-state ablation stays on the simulated rows.
+    assert_eq!(models["yield_paper"]["real_rows"].as_u64(), Some(0));
+    for (k, rows) in [(0, count[1]), (1, count[0])] {
+        let fold = &spec["folds"][k];
+        assert_eq!(fold["models"]["yield"]["real_rows"].as_u64(), Some(rows));
+        let file = fold["decoders"]["yield"]["file"].as_str().unwrap();
+        assert_eq!(file, format!("folds/{k}/yield_decoder.onnx"));
+        assert_ne!(
+            std::fs::read(out.join(file)).unwrap(),
+            std::fs::read(out.join("yield_decoder.onnx")).unwrap()
+        );
+    }
+    let set = scenecast::tract::load_models(&out).unwrap();
+    assert_eq!(
+        set.decoder_fold_sets(&scenecast::tract::Tract)
+            .unwrap()
+            .len(),
+        2
+    );
+
+    // eval: held out on the real windows, the served decoders elsewhere, one fold alone.
+    let eval = |data: &std::path::Path, name: &str, extra: &[&std::ffi::OsStr]| {
+        let report = dir.path().join(name);
+        common::run_ok(
+            Command::new(env!("CARGO_BIN_EXE_scenecast"))
+                .args([
+                    "eval",
+                    "--split",
+                    "all",
+                    "--samples",
+                    "8",
+                    "--plot-events",
+                    "0",
+                ])
+                .arg("--data")
+                .arg(data)
+                .arg("--models")
+                .arg(&out)
+                .arg("--out")
+                .arg(&report)
+                .args(extra),
+            "eval",
+        );
+        let r: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(report.join("report.json")).unwrap()).unwrap();
+        r
+    };
+    let r = eval(&prep_real, "real", &[]);
+    assert!(
+        r["decoders"].as_str().unwrap().starts_with("held out"),
+        "{}",
+        r["decoders"]
+    );
+    let r_sim = eval(&prep_sim, "sim", &[]);
+    assert!(
+        r_sim["decoders"]
+            .as_str()
+            .unwrap()
+            .starts_with("the served ones")
+    );
+    let r_fb = eval(
+        &prep_real,
+        "fb",
+        &[
+            "--folds".as_ref(),
+            folds.as_os_str(),
+            "--fold".as_ref(),
+            "1".as_ref(),
+        ],
+    );
+    assert_eq!(r_fb["sources"], serde_json::json!(["fb"]));
+    let keeps = |r: &serde_json::Value| r["events"]["keep"].as_u64().unwrap();
+    let fb_keeps = real_summary
+        .events
+        .iter()
+        .filter(|e| e.source.ends_with("fb.csv") && e.kind.name() == "keep")
+        .count() as u64;
+    assert_eq!(keeps(&r_fb), fb_keeps);
+    assert!(keeps(&r) > fb_keeps);
+}
+
 /// SIMP's area weights, against hand-computed values: fit-row counts [10, 0, 0, 10, 80].
 #[test]
 fn area_weights_balance_uniformly_or_to_the_road() {

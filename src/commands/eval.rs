@@ -37,6 +37,13 @@ pub struct Args {
     /// this offset (s) instead of drawing it from SIMP (docs/motion-models.md, "What limits 4 s")
     #[arg(long, value_name = "OFFSET_S", allow_hyphen_values = true)]
     pub ttlc_from_truth: Option<f64>,
+    /// Folds file (training/folds/): with --fold, evaluate only that fold's windows, for models
+    /// whose decoders were trained on the other folds (docs/motion-models.md)
+    #[arg(long, requires = "fold")]
+    pub folds: Option<PathBuf>,
+    /// The fold of --folds to evaluate (0-based).
+    #[arg(long, requires = "folds")]
+    pub fold: Option<usize>,
 }
 
 /// Runs the command.
@@ -52,12 +59,28 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         plot_events,
         title,
         ttlc_from_truth,
+        folds,
+        fold,
     } = args;
     anyhow::ensure!(samples > 0 && k > 0, "--samples and --k must be positive");
     anyhow::ensure!(
         ttlc_from_truth.is_none_or(f64::is_finite),
         "--ttlc-from-truth must be a finite number of seconds"
     );
+    let sources = match (folds, fold) {
+        (Some(path), Some(k)) => {
+            let folds = scenecast::eval::calibrate::Folds::read(&path)?;
+            let fold = folds.folds.get(k).ok_or_else(|| {
+                anyhow::anyhow!(
+                    "--fold {k}: {} has folds 0..{}",
+                    path.display(),
+                    folds.folds.len() - 1
+                )
+            })?;
+            Some(fold.iter().cloned().collect())
+        }
+        _ => None,
+    };
     let set = Arc::new(scenecast::tract::load_models(&models.dir)?);
     let opts = scenecast::eval::EvalOptions {
         split,
@@ -67,9 +90,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         plot_events,
         title,
         ttlc_from_truth,
+        sources,
         ..Default::default()
     };
-    let report = scenecast::eval::evaluate(&data, set, &opts)?;
+    let report = scenecast::eval::evaluate(&data, set, &scenecast::tract::Tract, &opts)?;
     for f in scenecast::eval::report::write(&report, &out)? {
         eprintln!("wrote {}", f.display());
     }

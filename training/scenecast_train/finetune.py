@@ -25,6 +25,20 @@ def stem(path):
     return os.path.splitext(os.path.basename(path))[0]
 
 
+def read_folds(folds_file, summary, hold_out):
+    """The folds of `folds_file`, checked to list every source of `summary` and to have fold
+    `hold_out`."""
+    with open(folds_file) as f:
+        folds = json.load(f)["folds"]
+    if not 0 <= hold_out < len(folds):
+        raise SystemExit(f"--hold-out {hold_out}: {folds_file} has folds 0..{len(folds) - 1}")
+    sources = {stem(e["source"]) for e in summary["events"]}
+    listed = {s for fold in folds for s in fold}
+    if sources - listed:
+        raise SystemExit(f"{folds_file} leaves out sources {sorted(sources - listed)}")
+    return folds
+
+
 def simp_sets(root, folds_file, hold_out):
     """SIMP's training and held-out rows. Without folds: the prepared train and test splits. With
     folds: every row (both splits) of the sources outside fold `hold_out` trains, fold
@@ -32,16 +46,8 @@ def simp_sets(root, folds_file, hold_out):
     tr, te = data.simp(root, "train"), data.simp(root, "test")
     if folds_file is None:
         return tr, te
-    with open(folds_file) as f:
-        folds = json.load(f)["folds"]
-    if not 0 <= hold_out < len(folds):
-        raise SystemExit(f"--hold-out {hold_out}: {folds_file} has folds 0..{len(folds) - 1}")
+    held = set(read_folds(folds_file, data.summary(root), hold_out)[hold_out])
     events = data.summary(root)["events"]
-    sources = {stem(e["source"]) for e in events}
-    listed = {s for fold in folds for s in fold}
-    if sources - listed:
-        raise SystemExit(f"{folds_file} leaves out sources {sorted(sources - listed)}")
-    held = set(folds[hold_out])
     both = {k: np.concatenate([tr[k], te[k]]) for k in tr}
     in_fold = np.array([stem(events[e]["source"]) in held for e in both["event"]], dtype=bool)
     return ({k: v[~in_fold] for k, v in both.items()}, {k: v[in_fold] for k, v in both.items()})

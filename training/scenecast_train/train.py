@@ -269,15 +269,56 @@ def simp_metrics(export, d, m):
     }
 
 
+def real_rows(args, name, layout):
+    """The decoder rows of `--real-data` that train (both splits; with --hold-out, not those of
+    that fold's windows), or None without --real-data."""
+    if not args.real_data:
+        return None
+    root = args.real_data
+    both = [data.cvae(root, name, split, layout) for split in ("train", "test")]
+    rows = {k: np.concatenate([b[k] for b in both]) for k in both[0]}
+    if args.hold_out is not None:
+        held = set(finetune.read_folds(args.folds, data.summary(root), args.hold_out)[args.hold_out])
+        events = data.summary(root)["events"]
+        keep = np.array([finetune.stem(events[e]["source"]) not in held for e in rows["event"]], dtype=bool)
+        rows = {k: v[keep] for k, v in rows.items()}
+    return rows
+
+
+def real_record(args):
+    """What the manifest says of the real rows the decoders saw: the data, and the windows left out."""
+    real = data.summary(args.real_data)
+    held = [] if args.hold_out is None else finetune.read_folds(args.folds, real, args.hold_out)[args.hold_out]
+    return {"sha256": real["data_sha256"], "sources": real["sources"], "share": args.real_share,
+            "folds": args.folds and os.path.abspath(args.folds), "held_out_fold": args.hold_out,
+            "held_out_sources": held}
+
+
+def with_real_rows(tr, fi, real, share):
+    """`tr` with the real rows appended, and the fit indices with the real ones repeated so
+    that they make about `share` of them (validation stays on the simulated rows, so early
+    stopping compares like with like)."""
+    if real is None or not len(real["action"]):
+        return tr, fi
+    n = len(tr["action"])
+    joined = {k: np.concatenate([tr[k], real[k] + (tr["event"].max() + 1 if k == "event" else 0)]) for k in tr}
+    repeats = max(1, int(round(share / max(1.0 - share, 1e-9) * len(fi) / len(real["action"]))))
+    return joined, np.concatenate([fi, np.tile(np.arange(n, n + len(real["action"])), repeats)])
+
+
 def train_cvae(root, name, layout, args, rng):
     tr, te = data.cvae(root, name, "train", layout), data.cvae(root, name, "test", layout)
     fit_rows, val_rows = data.by_event_split(tr["event"], 0.1, args.seed)
+    # Normalised by the simulated fit rows alone: real rows, when they join, are a repeated few.
     c_mean, c_std = stats(tr["cond"][fit_rows])
     a_mean, a_std = stats(tr["action"][fit_rows])
+    fi, vi = np.flatnonzero(fit_rows), np.flatnonzero(val_rows)
+    real = real_rows(args, name, layout)
+    tr, fi = with_real_rows(tr, fi, real, args.real_share)
     C, Act = t((tr["cond"] - c_mean) / c_std), t((tr["action"] - a_mean) / a_std)
     model = Cvae(C.shape[1], latent=LATENT)
-    fi, vi = np.flatnonzero(fit_rows), np.flatnonzero(val_rows)
-    log(f"[{name}, {layout} state] {len(fi)} fit rows, {len(vi)} validation rows")
+    n_real = 0 if real is None else len(real["action"])
+    log(f"[{name}, {layout} state] {len(fi)} fit rows ({n_real} real, repeated), {len(vi)} validation rows")
     names = data.summary(root)["condition_names" if layout == "lateral" else "paper_condition_names"][name]
     # Served, T_j counts down from a T drawn from SIMP, not from the truth: with --ttlc-noise
     # the lateral decoders learn from the T they will be given (docs/motion-models.md).
@@ -336,7 +377,56 @@ def train_cvae(root, name, layout, args, rng):
             "action_std": truth.std(0).tolist(),
             "columns": ACTION_COLUMNS[layout],
         }
-    return export, {"history": history, "held_out": metrics, "normalisation": norm_record(names, c_mean, c_std)}, te
+    return export, {"history": history, "held_out": metrics, "real_rows": n_real,
+                    "normalisation": norm_record(names, c_mean, c_std)}, te
+
+
+def train_decoders(sets, args, summary, rng, prefix):
+    """Trains and exports the decoders of `sets` ((kind, model name) pairs) into
+    `args.out/prefix`; returns their manifest specs by kind, golden pairs and training records
+    (keyed as the manifest's `golden` and `training.models` are). The paper-state decoders
+    never see real rows: their rows of the evaluation are the paper's state and data."""
+    exact = argparse.Namespace(**{**vars(args), **dict.fromkeys(NOISE_OPTIONS, 0.0)})
+    sim_only = argparse.Namespace(**{**vars(args), "real_data": None})
+    out = {"specs": {"lateral": {}, "paper": {}, "given_t": {}}, "golden": {}, "training": {}}
+    for kind, name in sets:
+        layout = "paper" if kind == "paper" else "lateral"
+        opts = {"given_t": exact, "paper": sim_only}.get(kind, args)
+        dec, info, te = train_cvae(args.data, name, layout, opts, rng)
+        names = summary["condition_names" if layout == "lateral" else "paper_condition_names"][name]
+        key = name if kind == "lateral" else f"{name}_{kind}"
+        file = os.path.join(prefix, f"{key}_decoder.onnx") if prefix else f"{key}_decoder.onnx"
+        # One input row per sample: the condition, then z.
+        export_onnx(dec, (torch.zeros(2, len(names) + LATENT),), os.path.join(args.out, file), ["cond_z"], "action")
+        cond = te["cond"][:8] if len(te["cond"]) >= 8 else data.cvae(args.data, name, "train", layout)["cond"][:8]
+        z = torch.randn(len(cond), LATENT, generator=torch.Generator().manual_seed(args.seed))
+        out["golden"][key] = golden(dec, (torch.cat([t(cond), z], dim=1),), ["cond_z"], "action")
+        out["specs"][kind][name] = {"file": file, "input": "cond_z", "output": "action", "layout": layout,
+                                    "condition_names": names, "latent_dim": LATENT}
+        out["training"][key] = info
+    return out
+
+
+def train_decoder_folds(sets, args, summary, rng):
+    """With --real-data and --folds (no --hold-out): besides the served decoders (every fold's
+    real rows), one set per fold trained without that fold's windows, in `folds/<k>/`, so that
+    `scenecast eval` can roll out every real window with decoders that never saw it. Returns
+    the manifest's `decoder_folds`."""
+    real = data.summary(args.real_data)
+    folds = finetune.read_folds(args.folds, real, 0)
+    out = []
+    for k, sources in enumerate(folds):
+        log(f"[decoder folds] fold {k} of {len(folds)}: trained without {len(sources)} windows")
+        os.makedirs(os.path.join(args.out, "folds", str(k)), exist_ok=True)
+        held = argparse.Namespace(**{**vars(args), "hold_out": k})
+        trained = train_decoders([s for s in sets if s[0] != "paper"], held, summary, rng, f"folds/{k}")
+        out.append({"sources": sources, "decoders": trained["specs"]["lateral"],
+                    "given_t_decoders": trained["specs"]["given_t"],
+                    "models": {key: {"real_rows": v["real_rows"], "held_out": v["held_out"]}
+                               for key, v in trained["training"].items()}})
+    return {"fitted_on": f"{os.path.basename(os.path.normpath(args.real_data))} ({len(real['sources'])} sources), "
+                         f"folds {os.path.basename(args.folds)}, real rows {args.real_share:.0%} of each decoder's fit rows",
+            "data_sha256": real["data_sha256"], "folds": out}
 
 
 def export_onnx(module, args_, path, inputs, output):
@@ -390,6 +480,12 @@ def main():
                     help="train SIMP only; the decoders are copied from --init-from unchanged")
     ap.add_argument("--decoders-only", action="store_true",
                     help="train the decoders only; SIMP and its calibration are copied from --init-from unchanged")
+    ap.add_argument("--real-data", metavar="DIR",
+                    help="with --decoders-only: prepared real data whose decoder rows join the training rows; "
+                         "with --folds, also one decoder set per fold trained without it (folds/<k>/), or with "
+                         "--hold-out K only the set without fold K")
+    ap.add_argument("--real-share", type=float, default=0.2, metavar="S",
+                    help="with --real-data: the real rows are repeated to about this share of each decoder's fit rows")
     ap.add_argument("--folds", metavar="FILE", help="k-fold: {\"folds\": [[source stem, ...], ...]} (training/folds/)")
     ap.add_argument("--hold-out", type=int, metavar="K",
                     help="with --folds: train on every row (both splits) of the other folds, score on fold K")
@@ -405,8 +501,14 @@ def main():
         ap.error("--decoders-only needs --init-from (SIMP comes from there) and excludes --simp-only")
     if args.init_from and os.path.exists(args.out) and os.path.samefile(args.init_from, args.out):
         ap.error("--out must differ from --init-from (files are copied from there)")
-    if (args.folds is None) != (args.hold_out is None):
-        ap.error("--folds and --hold-out go together")
+    if args.hold_out is not None and args.folds is None:
+        ap.error("--hold-out needs --folds")
+    if args.folds is not None and args.hold_out is None and not args.real_data:
+        ap.error("--folds needs --hold-out (or --real-data, for decoder sets per fold)")
+    if args.real_data and not args.decoders_only:
+        ap.error("--real-data needs --decoders-only (SIMP learns real data through `scenecast calibrate`)")
+    if not 0 <= args.real_share < 1:
+        ap.error("--real-share needs a value in [0, 1)")
     torch.manual_seed(args.seed)
     torch.set_num_threads(args.threads)
     rng = np.random.default_rng(args.seed)
@@ -443,22 +545,14 @@ def main():
         decoders, paper_decoders, given_t_decoders, copied = finetune.copy_decoders(args.init_from, args.out)
         gold.update(copied["golden"])
         training.update(copied["training"])
-    exact = argparse.Namespace(**{**vars(args), **dict.fromkeys(NOISE_OPTIONS, 0.0)})
-    for kind, name in sets:
-        layout = "paper" if kind == "paper" else "lateral"
-        dec, info, te = train_cvae(args.data, name, layout, exact if kind == "given_t" else args, rng)
-        names = summary["condition_names" if layout == "lateral" else "paper_condition_names"][name]
-        key = name if kind == "lateral" else f"{name}_{kind}"
-        file = f"{key}_decoder.onnx"
-        # One input row per sample: the condition, then z.
-        export_onnx(dec, (torch.zeros(2, len(names) + LATENT),), os.path.join(args.out, file), ["cond_z"], "action")
-        cond = te["cond"][:8] if len(te["cond"]) >= 8 else data.cvae(args.data, name, "train", layout)["cond"][:8]
-        z = torch.randn(len(cond), LATENT, generator=torch.Generator().manual_seed(args.seed))
-        gold[key] = golden(dec, (torch.cat([t(cond), z], dim=1),), ["cond_z"], "action")
-        spec = {"file": file, "input": "cond_z", "output": "action", "layout": layout,
-                "condition_names": names, "latent_dim": LATENT}
-        {"lateral": decoders, "paper": paper_decoders, "given_t": given_t_decoders}[kind][name] = spec
-        training[key] = info
+    trained = train_decoders(sets, args, summary, rng, "")
+    for kind, specs in [("lateral", decoders), ("paper", paper_decoders), ("given_t", given_t_decoders)]:
+        specs.update(trained["specs"][kind])
+    gold.update(trained["golden"])
+    training.update(trained["training"])
+    decoder_folds = None
+    if args.real_data and args.folds is not None and args.hold_out is None:
+        decoder_folds = train_decoder_folds(sets, args, summary, rng)
     for name, g in gold.items():
         with open(os.path.join(args.out, "golden", f"{name}.json"), "w") as f:
             json.dump(g, f)
@@ -473,11 +567,13 @@ def main():
         "paper_decoders": paper_decoders,
         "given_t_decoders": given_t_decoders,
         **({"simp_calibration": calibration} if calibration else {}),
+        **({"decoder_folds": decoder_folds} if decoder_folds else {}),
         "golden": {name: f"golden/{name}.json" for name in gold},
         "training_ranges": ranges,
         "training": {
             "data": {"sha256": summary["data_sha256"], "sources": summary["sources"], "simp_rows": summary["simp_rows"],
                      "cvae_rows": summary["cvae_rows"], "split": summary["split"]},
+            **({"real_data": real_record(args)} if args.real_data else {}),
             "seed": args.seed,
             "hyperparameters": {k: v for k, v in vars(args).items() if k not in ("data", "out")},
             "versions": {"torch": torch.__version__, "numpy": np.__version__},

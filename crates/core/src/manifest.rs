@@ -74,6 +74,11 @@ pub struct Manifest {
     /// the identity.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub simp_calibration: Option<CalibrationSpec>,
+    /// Decoders trained with real rows, one set per fold of that real data, each without its
+    /// fold's windows: the evaluation rolls out every real window with the set that did not
+    /// see it. The service serves `decoders` (trained on every fold) and never loads these.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub decoder_folds: Option<DecoderFolds>,
     /// Per SIMP feature, the range of the training rows: inputs far outside it are flagged in
     /// every response (`out_of_distribution`). None: nothing is flagged.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -124,6 +129,18 @@ impl Manifest {
                     .map_err(|e| Error::Model(format!("simp_calibration: {e}")))?;
             }
         }
+        for fold in self.decoder_folds.iter().flat_map(|f| &f.folds) {
+            for m in MotionModel::ALL {
+                if let Some(d) = fold.decoders.get(m.name()) {
+                    check_decoder(m, d, StateLayout::Lateral)?;
+                }
+            }
+            for m in [MotionModel::Yield, MotionModel::Pass] {
+                if let Some(d) = fold.given_t_decoders.get(m.name()) {
+                    check_decoder(m, d, StateLayout::Lateral)?;
+                }
+            }
+        }
         for (name, d) in &self.paper_decoders {
             let m = MotionModel::ALL
                 .into_iter()
@@ -141,6 +158,38 @@ impl Manifest {
             check_decoder(m, d, StateLayout::Lateral)?;
         }
         Ok(())
+    }
+}
+
+/// The k-fold decoder sets of a manifest (`decoder_folds`).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct DecoderFolds {
+    /// Which real data, folds and share of real rows, for the reader.
+    pub fitted_on: String,
+    /// SHA-256 of the prepared real data (`summary.json`'s `data_sha256`).
+    pub data_sha256: String,
+    /// One decoder set per fold.
+    pub folds: Vec<DecoderFold>,
+}
+
+/// One fold's decoders, trained on the real rows of every other fold.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct DecoderFold {
+    /// File stems of the fold's sources (the windows these decoders never saw).
+    pub sources: Vec<String>,
+    /// The served decoders' counterparts, by motion-model name.
+    pub decoders: BTreeMap<String, DecoderSpec>,
+    /// The given-T decoders' counterparts.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub given_t_decoders: BTreeMap<String, DecoderSpec>,
+}
+
+impl DecoderFolds {
+    /// The fold holding source `stem`, if any fold does.
+    pub fn fold_of(&self, stem: &str) -> Option<usize> {
+        self.folds
+            .iter()
+            .position(|f| f.sources.iter().any(|s| s == stem))
     }
 }
 

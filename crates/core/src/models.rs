@@ -42,15 +42,7 @@ impl ModelSet {
             .map(|c| c.served.clone())
             .unwrap_or_default();
         let simp = Simp::load(dir, &manifest.simp, calibration, loader)?;
-        let load = |specs: &BTreeMap<String, DecoderSpec>| -> Result<BTreeMap<_, _>> {
-            let mut out = BTreeMap::new();
-            for m in MotionModel::ALL {
-                if let Some(spec) = specs.get(m.name()) {
-                    out.insert(m, Decoder::load(dir, m, spec, loader)?);
-                }
-            }
-            Ok(out)
-        };
+        let load = |specs| load_decoders(dir, specs, loader);
         let decoders = load(&manifest.decoders)?;
         let paper_decoders = load(&manifest.paper_decoders)?;
         let given_t_decoders = load(&manifest.given_t_decoders)?;
@@ -88,6 +80,7 @@ impl ModelSet {
             paper_decoders: BTreeMap::new(),
             given_t_decoders: BTreeMap::new(),
             simp_calibration: None,
+            decoder_folds: None,
             training_ranges: None,
             extra: BTreeMap::new(),
         };
@@ -99,6 +92,25 @@ impl ModelSet {
             paper_decoders: BTreeMap::new(),
             given_t_decoders: BTreeMap::new(),
         }
+    }
+
+    /// One model set per fold of the manifest's `decoder_folds` (none without them): these
+    /// models with that fold's decoders and given-T decoders in place of the served ones.
+    pub fn decoder_fold_sets(&self, loader: &dyn NetLoader) -> Result<Vec<ModelSet>> {
+        let Some(folds) = &self.manifest.decoder_folds else {
+            return Ok(vec![]);
+        };
+        folds
+            .folds
+            .iter()
+            .map(|f| {
+                Ok(ModelSet {
+                    decoders: load_decoders(&self.dir, &f.decoders, loader)?,
+                    given_t_decoders: load_decoders(&self.dir, &f.given_t_decoders, loader)?,
+                    ..self.clone()
+                })
+            })
+            .collect()
     }
 
     /// The same models with SIMP served under another calibration.
@@ -137,4 +149,19 @@ impl ModelSet {
             ))
         })
     }
+}
+
+/// The decoders `specs` names, read from `dir`, by motion model.
+fn load_decoders(
+    dir: &Path,
+    specs: &BTreeMap<String, DecoderSpec>,
+    loader: &dyn NetLoader,
+) -> Result<BTreeMap<MotionModel, Decoder>> {
+    let mut out = BTreeMap::new();
+    for m in MotionModel::ALL {
+        if let Some(spec) = specs.get(m.name()) {
+            out.insert(m, Decoder::load(dir, m, spec, loader)?);
+        }
+    }
+    Ok(out)
 }

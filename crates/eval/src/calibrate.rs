@@ -80,7 +80,7 @@ pub fn calibrate(
 ) -> Result<CalibrationRun> {
     let LabelledData {
         summary, simp_rows, ..
-    } = label_prepared(prepared, SplitFilter::All)?;
+    } = label_prepared(prepared, SplitFilter::All, None)?;
     let row_fold: Vec<usize> = simp_rows
         .iter()
         .map(|r| {

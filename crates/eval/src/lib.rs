@@ -32,19 +32,20 @@ use scenecast_core::areas::{MotionModel, N_AREAS};
 use scenecast_core::error::Result;
 use scenecast_core::features::{N_SIMP_FEATURES, StateLayout};
 use scenecast_core::models::ModelSet;
+use scenecast_core::net::NetLoader;
 use scenecast_core::predictor::Predictor;
 use scenecast_core::sampler::{self, DT, SamplerOptions};
 use scenecast_core::simp::SimpOutput;
 use scenecast_core::simp_calibration::SimpCalibration;
 use scenecast_data::prepare::Summary;
 use serde::Serialize;
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 use std::sync::Arc;
 use std::time::Instant;
 
 use protocol::{
-    CalibrationUse, Case, LabelledData, Predictors, SimpRow, count_out_of_distribution,
+    CalibrationUse, Case, DecoderUse, LabelledData, Predictors, SimpRow, count_out_of_distribution,
     label_prepared, predict_raw_chunked, trained_on, training_prior,
 };
 use scoring::{baseline_cells, model_cells, served_scores, simp_metrics, tables, verdict};
@@ -202,6 +203,9 @@ pub struct EvalOptions {
     /// take T = the true time to the crossing plus this offset (s) instead of SIMP's draw. The
     /// served prediction's section is left as served.
     pub ttlc_from_truth: Option<f64>,
+    /// Only the events of these sources (file stems): one fold of a k-fold run, whose models
+    /// were trained without it (docs/motion-models.md, "Decoders trained on real rows").
+    pub sources: Option<BTreeSet<String>>,
 }
 
 impl Default for EvalOptions {
@@ -217,6 +221,7 @@ impl Default for EvalOptions {
             plot_events: 3,
             title: "evaluation".into(),
             ttlc_from_truth: None,
+            sources: None,
         }
     }
 }
@@ -496,6 +501,8 @@ pub struct Report {
     pub trained_on_more: bool,
     /// Events evaluated.
     pub split: SplitFilter,
+    /// Only these sources' events (one fold of a k-fold run), if set.
+    pub sources: Option<BTreeSet<String>>,
     /// Model version.
     pub model_version: String,
     /// Events per kind.
@@ -527,6 +534,8 @@ pub struct Report {
     pub simp: SimpMetrics,
     /// Which SIMP calibration the frames were evaluated with.
     pub simp_calibration: String,
+    /// Which decoders the cases were rolled out with.
+    pub decoders: String,
     /// The upper module without its calibration, on the same frames.
     pub simp_uncalibrated: SimpMetrics,
     /// Frames whose SIMP input the service would flag out of distribution, and how often each
@@ -580,8 +589,14 @@ pub fn row_key(r: Row) -> &'static str {
     }
 }
 
-/// Runs the evaluation of the prepared data in `prepared` with `models`.
-pub fn evaluate(prepared: &Path, models: Arc<ModelSet>, opts: &EvalOptions) -> Result<Report> {
+/// Runs the evaluation of the prepared data in `prepared` with `models` (`loader` reads the
+/// per-fold decoders, where the manifest has them for this data).
+pub fn evaluate(
+    prepared: &Path,
+    models: Arc<ModelSet>,
+    loader: &dyn NetLoader,
+    opts: &EvalOptions,
+) -> Result<Report> {
     let started = Instant::now();
     let LabelledData {
         summary,
@@ -590,7 +605,7 @@ pub fn evaluate(prepared: &Path, models: Arc<ModelSet>, opts: &EvalOptions) -> R
         cases,
         case_row,
         case_event,
-    } = label_prepared(prepared, opts.split)?;
+    } = label_prepared(prepared, opts.split, opts.sources.as_ref())?;
     let (trained_on_this_data, trained_on_more) = trained_on(&models, &summary);
     if opts.split == SplitFilter::Train && !trained_on_this_data {
         tracing::warn!("evaluating a train split the models were not trained on");
@@ -602,7 +617,13 @@ pub fn evaluate(prepared: &Path, models: Arc<ModelSet>, opts: &EvalOptions) -> R
         simp_uncalibrated,
         out_of_distribution,
     } = simp_phase(&models, &summary, &simp_rows, opts)?;
-    let model_cells = model_cells(&models, &cases, &case_row, &simp_out, opts)?;
+    let case_fold: Vec<Option<usize>> = case_row.iter().map(|&r| calibration.row_fold[r]).collect();
+    let decoders = DecoderUse::new(&models, &summary, &calibration, loader)?;
+    let case_models: Vec<&ModelSet> = case_fold
+        .iter()
+        .map(|&k| decoders.of(&models, k).as_ref())
+        .collect();
+    let model_cells = model_cells(&case_models, &case_fold, &cases, &case_row, &simp_out, opts)?;
     let (models_out, baselines_out) = tables(&model_cells, &baseline_cells(&cases));
     let verdicts = Row::ALL
         .into_iter()
@@ -613,8 +634,7 @@ pub fn evaluate(prepared: &Path, models: Arc<ModelSet>, opts: &EvalOptions) -> R
             )
         })
         .collect();
-    let case_fold: Vec<Option<usize>> = case_row.iter().map(|&r| calibration.row_fold[r]).collect();
-    let predictors = Predictors::new(&models, &calibration)?;
+    let predictors = Predictors::new(&models, &calibration, &decoders)?;
     let served = served_scores(&predictors, &cases, &case_fold, opts)?;
     let scenes = scene_plots(&predictors, &cases, &case_event, &case_fold, opts)?;
     Ok(Report {
@@ -625,6 +645,7 @@ pub fn evaluate(prepared: &Path, models: Arc<ModelSet>, opts: &EvalOptions) -> R
         trained_on_this_data,
         trained_on_more,
         split: opts.split,
+        sources: opts.sources.clone(),
         model_version: models.manifest.model_version.clone(),
         events: event_counts,
         samples: opts.samples,
@@ -639,6 +660,7 @@ pub fn evaluate(prepared: &Path, models: Arc<ModelSet>, opts: &EvalOptions) -> R
         served,
         simp,
         simp_calibration: calibration.description,
+        decoders: decoders.description,
         simp_uncalibrated,
         out_of_distribution,
         seconds: started.elapsed().as_secs_f64(),

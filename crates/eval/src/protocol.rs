@@ -10,6 +10,7 @@ use scenecast_core::areas::{Agent, MotionModel, N_AREAS};
 use scenecast_core::error::{Error, Result};
 use scenecast_core::features::{self, N_SIMP_FEATURES};
 use scenecast_core::models::ModelSet;
+use scenecast_core::net::NetLoader;
 use scenecast_core::out_of_distribution::TrainingRanges;
 use scenecast_core::predictor::Predictor;
 use scenecast_core::sampler::DT;
@@ -19,7 +20,7 @@ use scenecast_data::events::{self, Event, EventKind, Inputs, Labelled, Traffic};
 use scenecast_data::prepare::{EventInfo, Split, Summary};
 use scenecast_data::progress::Progress;
 use scenecast_data::{ngsim, road};
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 use std::sync::Arc;
 
@@ -88,8 +89,12 @@ pub(crate) fn source_stem(path: &str) -> String {
 }
 
 /// Reads `prepared` (re-reading and checking its sources), labels every frame of the events
-/// in `split` and finds the prediction cases.
-pub(crate) fn label_prepared(prepared: &Path, split: SplitFilter) -> Result<LabelledData> {
+/// in `split` (and of `sources`, file stems, if given) and finds the prediction cases.
+pub(crate) fn label_prepared(
+    prepared: &Path,
+    split: SplitFilter,
+    sources: Option<&BTreeSet<String>>,
+) -> Result<LabelledData> {
     let summary_path = prepared.join("summary.json");
     let summary = Summary::read(&summary_path)?;
     if summary.schema_version != features::SCHEMA_VERSION {
@@ -111,6 +116,7 @@ pub(crate) fn label_prepared(prepared: &Path, split: SplitFilter) -> Result<Labe
             SplitFilter::Train => e.split == Split::Train,
             SplitFilter::All => true,
         })
+        .filter(|e| sources.is_none_or(|s| s.contains(&source_stem(&e.source))))
         .map(|e| {
             let ev = Event {
                 kind: e.kind,
@@ -373,20 +379,98 @@ impl CalibrationUse {
     }
 }
 
-/// The whole service under each calibration the evaluation applies.
+/// Which decoders roll each case out. On the real data the decoders' real rows came from
+/// (`decoder_folds`), every window gets the set trained without its fold, the same folds as
+/// the calibration's; on any other data, the served decoders.
+pub(crate) struct DecoderUse {
+    /// Per fold (empty: the served decoders everywhere).
+    pub(crate) folds: Vec<Arc<ModelSet>>,
+    /// For the report.
+    pub(crate) description: String,
+}
+
+impl DecoderUse {
+    pub(crate) fn new(
+        models: &ModelSet,
+        summary: &Summary,
+        calibration: &CalibrationUse,
+        loader: &dyn NetLoader,
+    ) -> Result<Self> {
+        let served = |description: String| {
+            Ok(DecoderUse {
+                folds: vec![],
+                description,
+            })
+        };
+        let Some(spec) = &models.manifest.decoder_folds else {
+            return served("the served ones (trained on simulated rows only)".into());
+        };
+        if spec.data_sha256 != summary.data_sha256 {
+            return served(format!(
+                "the served ones, trained with real rows of other data ({})",
+                spec.fitted_on
+            ));
+        }
+        // The cases know their fold through the calibration: both must use the same folds.
+        let calibration_folds = models
+            .manifest
+            .simp_calibration
+            .as_ref()
+            .filter(|_| !calibration.folds.is_empty())
+            .map(|c| c.folds.iter().map(|f| &f.sources).collect::<Vec<_>>());
+        if calibration_folds != Some(spec.folds.iter().map(|f| &f.sources).collect()) {
+            return Err(bad_data(
+                "manifest.json",
+                "the decoders were trained on folds of this data, but the SIMP calibration was \
+                 not fitted on the same folds of it: the windows cannot be evaluated held out"
+                    .into(),
+            ));
+        }
+        Ok(DecoderUse {
+            folds: models
+                .decoder_fold_sets(loader)?
+                .into_iter()
+                .map(Arc::new)
+                .collect(),
+            description: format!(
+                "held out: each window with the decoders trained without its fold ({})",
+                spec.fitted_on
+            ),
+        })
+    }
+
+    /// The models a case of `fold` is rolled out with.
+    pub(crate) fn of<'a>(
+        &'a self,
+        served: &'a Arc<ModelSet>,
+        fold: Option<usize>,
+    ) -> &'a Arc<ModelSet> {
+        fold.and_then(|k| self.folds.get(k)).unwrap_or(served)
+    }
+}
+
+/// The whole service under each calibration the evaluation applies (and each fold's decoders).
 pub(crate) struct Predictors {
     pub(crate) served: Predictor,
     pub(crate) folds: Vec<Predictor>,
 }
 
 impl Predictors {
-    pub(crate) fn new(models: &Arc<ModelSet>, calibration: &CalibrationUse) -> Result<Self> {
+    pub(crate) fn new(
+        models: &Arc<ModelSet>,
+        calibration: &CalibrationUse,
+        decoders: &DecoderUse,
+    ) -> Result<Self> {
         Ok(Predictors {
             served: Predictor::new(models.clone(), 2)?,
             folds: calibration
                 .folds
                 .iter()
-                .map(|c| Predictor::new(Arc::new(models.with_simp_calibration(c.clone())), 2))
+                .enumerate()
+                .map(|(k, c)| {
+                    let set = decoders.of(models, Some(k));
+                    Predictor::new(Arc::new(set.with_simp_calibration(c.clone())), 2)
+                })
                 .collect::<Result<_>>()?,
         })
     }

@@ -179,7 +179,7 @@ fn header(s: &mut String, r: &Report) {
          rolled out the same way. RMSE pools squared errors over cases, samples and 0.1 s \
          steps. Cells read `ours (paper)`; the paper's numbers are its Table I (NGSIM US-101). \
          Reference columns use only cases whose reference is a real vehicle seen over the whole \
-         horizon. Seed {}; {:.1} s on this machine.\n",
+         horizon. Decoders: {}{}. Seed {}; {:.1} s on this machine.\n",
         r.samples,
         match r.ttlc_from_truth {
             None => "from SIMP's TTLC distribution of that area".to_string(),
@@ -187,6 +187,14 @@ fn header(s: &mut String, r: &Report) {
                 "fixed to the true time to the crossing {d:+} s (a diagnostic, \
                  `--ttlc-from-truth`; the served prediction below draws it from SIMP)"
             ),
+        },
+        r.decoders,
+        match &r.sources {
+            Some(only) => format!(
+                "; only the events of {} (one fold, `--fold`)",
+                only.iter().cloned().collect::<Vec<_>>().join(", ")
+            ),
+            None => String::new(),
         },
         r.seed,
         r.seconds

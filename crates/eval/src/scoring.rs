@@ -73,7 +73,8 @@ pub(crate) type Scored = ((usize, Row), ModelCell);
 /// its ablations, where the model directory has their decoders — packed into groups that share
 /// decoder calls, sampled in parallel and scored against the truth.
 pub(crate) fn model_cells(
-    models: &ModelSet,
+    case_models: &[&ModelSet],
+    case_fold: &[Option<usize>],
     cases: &[Case],
     case_row: &[usize],
     simp_out: &[SimpOutput],
@@ -81,6 +82,7 @@ pub(crate) fn model_cells(
 ) -> Result<BTreeMap<(Row, usize), ModelCell>> {
     let mut tasks: Vec<(usize, Row)> = Vec::new();
     for (i, c) in cases.iter().enumerate() {
+        let models = case_models[i];
         for &r in c.row.sampled_for() {
             if models.decoder_in(r.model(), r.layout()).is_ok()
                 && models.decoder_in(MotionModel::Keep, r.layout()).is_ok()
@@ -89,12 +91,15 @@ pub(crate) fn model_cells(
             }
         }
     }
-    tasks.sort_by_key(|&(i, r)| (r, i));
+    // A group shares one row and one fold's decoders.
+    tasks.sort_by_key(|&(i, r)| (r, case_fold[i], i));
     let per_group = (256 / opts.samples.max(1)).max(1);
     let mut groups: Vec<Vec<(usize, Row)>> = Vec::new();
     for &(i, r) in &tasks {
         match groups.last_mut() {
-            Some(g) if g[0].1 == r && g.len() < per_group => g.push((i, r)),
+            Some(g) if g[0].1 == r && case_fold[g[0].0] == case_fold[i] && g.len() < per_group => {
+                g.push((i, r))
+            }
             _ => groups.push(vec![(i, r)]),
         }
     }
@@ -103,6 +108,7 @@ pub(crate) fn model_cells(
         .par_iter()
         .map(|g| {
             let row = g[0].1;
+            let models = case_models[g[0].0];
             // A T fixed from the truth is given, as a what-if's is: the service rolls it out
             // with the given-T decoder where there is one, and so does this.
             let area = if opts.ttlc_from_truth.is_some() && row.layout() == StateLayout::Lateral {
