@@ -278,8 +278,9 @@ def real_rows(args, name, layout):
     both = [data.cvae(root, name, split, layout) for split in ("train", "test")]
     rows = {k: np.concatenate([b[k] for b in both]) for k in both[0]}
     if args.hold_out is not None:
-        held = set(finetune.read_folds(args.folds, data.summary(root), args.hold_out)[args.hold_out])
-        events = data.summary(root)["events"]
+        summary = data.summary(root)
+        held = set(finetune.read_folds(args.folds, summary, args.hold_out)[args.hold_out])
+        events = summary["events"]
         keep = np.array([finetune.stem(events[e]["source"]) not in held for e in rows["event"]], dtype=bool)
         rows = {k: v[keep] for k, v in rows.items()}
     return rows

@@ -184,15 +184,6 @@ pub struct DecoderFold {
     pub given_t_decoders: BTreeMap<String, DecoderSpec>,
 }
 
-impl DecoderFolds {
-    /// The fold holding source `stem`, if any fold does.
-    pub fn fold_of(&self, stem: &str) -> Option<usize> {
-        self.folds
-            .iter()
-            .position(|f| f.sources.iter().any(|s| s == stem))
-    }
-}
-
 /// Checks one decoder entry: its layout and condition names are this build's.
 fn check_decoder(m: MotionModel, d: &DecoderSpec, layout: StateLayout) -> Result<()> {
     if d.layout != layout {
