@@ -274,6 +274,10 @@ fn decoders_with_real_rows_are_evaluated_on_windows_they_never_saw() {
         prep_real.as_os_str(),
         "--folds".as_ref(),
         folds.as_os_str(),
+        "--real-share".as_ref(),
+        "0.2,keep=0.1".as_ref(),
+        "--real-lateral-weight".as_ref(),
+        "0.5".as_ref(),
         "--max-steps".as_ref(),
         "3".as_ref(),
         "--cvae-epochs".as_ref(),
@@ -311,6 +315,19 @@ fn decoders_with_real_rows_are_evaluated_on_windows_they_never_saw() {
     );
     // The paper-state ablation stays on the simulated rows.
     assert_eq!(models["yield_paper"]["real_rows"].as_u64(), Some(0));
+    assert_eq!(models["yield"]["real_share"].as_f64(), Some(0.2));
+    assert_eq!(models["keep"]["real_share"].as_f64(), Some(0.1));
+    assert_eq!(
+        manifest["training"]["real_data"]["lateral_weight"].as_f64(),
+        Some(0.5)
+    );
+    assert!(
+        spec["fitted_on"].as_str().unwrap().contains(
+            "20% (keep 10%) of each decoder's fit rows, their lateral actions weighted 0.5"
+        ),
+        "{}",
+        spec["fitted_on"]
+    );
     for (k, rows) in [(0, count[1]), (1, count[0])] {
         let fold = &spec["folds"][k];
         assert_eq!(fold["models"]["yield"]["real_rows"].as_u64(), Some(rows));
@@ -465,6 +482,41 @@ fn perturbed_lateral_speeds_keep_the_next_true_speed() {
         v[5] == 0.0,
         "the batch itself was changed in place: {}",
         v[5]
+    );
+}
+
+/// `--real-lateral-weight`: the squared errors of the weighted columns count by their weight
+/// (rows [[1, 2], [3, 4]] of errors, weights [[1, 1], [0, 0.5]]: 1 + 4 and 0 + 8, by hand), the
+/// KL term is untouched; `--real-share` parses a share per model.
+#[test]
+fn real_rows_weigh_their_lateral_errors_and_take_a_share_per_model() {
+    let script = r#"
+import json, torch
+from scenecast_train.models import cvae_loss
+from scenecast_train.train import real_shares, share_of
+act, recon = torch.zeros(2, 2), torch.tensor([[1.0, 2.0], [3.0, 4.0]])
+mu, logvar = torch.tensor([[1.0], [0.0]]), torch.zeros(2, 1)
+loss, mse, kl = cvae_loss(recon, act, mu, logvar, torch.tensor([[1.0, 1.0], [0.0, 0.5]]))
+s = real_shares("0.1,keep=0.05")
+bad = []
+for text in ["kep=0.1", "0.1,keep=1", "x"]:
+    try:
+        real_shares(text)
+    except Exception as e:
+        bad.append(type(e).__name__)
+print(json.dumps([mse.tolist(), kl.tolist(), loss.tolist(),
+                  [share_of(s, m) for m in ("yield", "keep")], share_of(real_shares("0.3"), "pass"), bad]))
+"#;
+    let v: serde_json::Value = python_json(script, "cvae_loss weights");
+    assert_eq!(v[0], serde_json::json!([5.0, 8.0]));
+    // KL of N(1, 1) against N(0, 1) is 1/2; of N(0, 1) nothing.
+    assert_eq!(v[1], serde_json::json!([0.5, 0.0]));
+    assert_eq!(v[2], serde_json::json!([5.5, 8.0]));
+    assert_eq!(v[3], serde_json::json!([0.1, 0.05]));
+    assert_eq!(v[4], serde_json::json!(0.3));
+    assert_eq!(
+        v[5],
+        serde_json::to_value(["ArgumentTypeError"; 3]).unwrap()
     );
 }
 

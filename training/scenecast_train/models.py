@@ -69,9 +69,11 @@ class Cvae(nn.Module):
         return self.decoder(torch.cat([cond, z], dim=1)), mu, logvar
 
 
-def cvae_loss(recon, action, mu, logvar):
-    """||Y - Y_hat||^2 + KL(Q(z|X,Y) || N(0, I)), per row, in normalised units."""
-    mse = ((recon - action) ** 2).sum(dim=1)
+def cvae_loss(recon, action, mu, logvar, weight=None):
+    """||Y - Y_hat||^2 + KL(Q(z|X,Y) || N(0, I)), per row, in normalised units; `weight`
+    (rows x action columns) weighs the squared errors."""
+    err = (recon - action) ** 2
+    mse = (err if weight is None else err * weight).sum(dim=1)
     kl = -0.5 * (1 + logvar - mu ** 2 - logvar.exp()).sum(dim=1)
     return mse + kl, mse, kl
 

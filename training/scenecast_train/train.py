@@ -291,8 +291,30 @@ def real_record(args):
     real = data.summary(args.real_data)
     held = [] if args.hold_out is None else finetune.read_folds(args.folds, real, args.hold_out)[args.hold_out]
     return {"sha256": real["data_sha256"], "sources": real["sources"], "share": args.real_share,
+            "lateral_weight": args.real_lateral_weight,
             "folds": args.folds and os.path.abspath(args.folds), "held_out_fold": args.hold_out,
             "held_out_sources": held}
+
+
+def real_shares(text):
+    """`--real-share`: "S" for every decoder, or "S,keep=S2,..." with a share per model."""
+    shares = {}
+    for part in text.split(","):
+        name, _, value = part.rpartition("=")
+        if name and name not in data.MODELS:
+            raise argparse.ArgumentTypeError(f"unknown model {name!r} (one of {', '.join(data.MODELS)})")
+        try:
+            shares[name or "default"] = float(value)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{value!r} is not a number")
+    if not all(0 <= v < 1 for v in shares.values()):
+        raise argparse.ArgumentTypeError("every share needs a value in [0, 1)")
+    return {"default": 0.2, **shares}
+
+
+def share_of(shares, name):
+    """The real share of model `name` under `--real-share`."""
+    return shares.get(name, shares["default"])
 
 
 def with_real_rows(tr, fi, real, share):
@@ -315,10 +337,18 @@ def train_cvae(root, name, layout, args, rng):
     a_mean, a_std = stats(tr["action"][fit_rows])
     fi, vi = np.flatnonzero(fit_rows), np.flatnonzero(val_rows)
     real = real_rows(args, name, layout)
-    tr, fi = with_real_rows(tr, fi, real, args.real_share)
+    tr, fi = with_real_rows(tr, fi, real, share_of(args.real_share, name))
     C, Act = t((tr["cond"] - c_mean) / c_std), t((tr["action"] - a_mean) / a_std)
     model = Cvae(C.shape[1], latent=LATENT)
     n_real = 0 if real is None else len(real["action"])
+    # Real rows may teach the longitudinal actions only (--real-lateral-weight 0): NGSIM's
+    # lateral positions are noisy, and its lateral actions cost the simulated lane changes
+    # accuracy while its speeds are what the simulation lacks (docs/motion-models.md).
+    weight = None
+    if n_real and args.real_lateral_weight != 1.0:
+        weight = torch.ones(len(tr["action"]), Act.shape[1])
+        lateral = [i for i, c in enumerate(ACTION_COLUMNS[layout]) if c.startswith("dvx")]
+        weight[len(tr["action"]) - n_real:, lateral] = args.real_lateral_weight
     log(f"[{name}, {layout} state] {len(fi)} fit rows ({n_real} real, repeated), {len(vi)} validation rows")
     names = data.summary(root)["condition_names" if layout == "lateral" else "paper_condition_names"][name]
     # Served, T_j counts down from a T drawn from SIMP, not from the truth: with --ttlc-noise
@@ -356,7 +386,7 @@ def train_cvae(root, name, layout, args, rng):
         if vx_cols and model.training:
             cond, act = perturbed_lateral_speeds(cond, act, vx_cols, c_std, a_std, gen)
         recon, mu, logvar = model(cond, act)
-        return cvae_loss(recon, act, mu, logvar)[0]
+        return cvae_loss(recon, act, mu, logvar, None if weight is None else weight[rows])[0]
 
     step, evaluate = step_and_evaluate(model, loss_of, fi, vi)
     history = fit(f"{name}/{layout}", step, evaluate, model.parameters, len(fi), args, rng, args.cvae_epochs)
@@ -379,6 +409,7 @@ def train_cvae(root, name, layout, args, rng):
             "columns": ACTION_COLUMNS[layout],
         }
     return export, {"history": history, "held_out": metrics, "real_rows": n_real,
+                    "real_share": share_of(args.real_share, name) if n_real else 0.0,
                     "normalisation": norm_record(names, c_mean, c_std)}, te
 
 
@@ -426,8 +457,15 @@ def train_decoder_folds(sets, args, summary, rng):
                     "models": {key: {"real_rows": v["real_rows"], "held_out": v["held_out"]}
                                for key, v in trained["training"].items()}})
     return {"fitted_on": f"{os.path.basename(os.path.normpath(args.real_data))} ({len(real['sources'])} sources), "
-                         f"folds {os.path.basename(args.folds)}, real rows {args.real_share:.0%} of each decoder's fit rows",
+                         f"folds {os.path.basename(args.folds)}, real rows {share_text(args.real_share)} of each decoder's fit rows"
+                         + ("" if args.real_lateral_weight == 1 else f", their lateral actions weighted {args.real_lateral_weight:g}"),
             "data_sha256": real["data_sha256"], "folds": out}
+
+
+def share_text(shares):
+    """`--real-share` as the manifest's note says it: "20 %", or "20 % (keep 5 %)"."""
+    rest = [f"{k} {v:.0%}" for k, v in shares.items() if k != "default"]
+    return f"{shares['default']:.0%}" + (f" ({', '.join(rest)})" if rest else "")
 
 
 def export_onnx(module, args_, path, inputs, output):
@@ -485,8 +523,14 @@ def main():
                     help="with --decoders-only: prepared real data whose decoder rows join the training rows; "
                          "with --folds, also one decoder set per fold trained without it (folds/<k>/), or with "
                          "--hold-out K only the set without fold K")
-    ap.add_argument("--real-share", type=float, default=0.2, metavar="S",
-                    help="with --real-data: the real rows are repeated to about this share of each decoder's fit rows")
+    ap.add_argument("--real-share", type=real_shares, default=real_shares("0.2"), metavar="S[,MODEL=S]",
+                    help="with --real-data: the real rows are repeated to about this share of each decoder's fit "
+                         "rows; MODEL=S sets one model's share (yield, pass, keep, pass_notime; the given-T "
+                         "decoders follow their model)")
+    ap.add_argument("--real-lateral-weight", type=float, default=0.0, metavar="W",
+                    help="with --real-data: the weight of the real rows' lateral action errors (0, the default: the "
+                         "real rows teach speeds only, the lateral motion comes from the simulation; 1: as much as "
+                         "the speeds; docs/motion-models.md)")
     ap.add_argument("--folds", metavar="FILE", help="k-fold: {\"folds\": [[source stem, ...], ...]} (training/folds/)")
     ap.add_argument("--hold-out", type=int, metavar="K",
                     help="with --folds: train on every row (both splits) of the other folds, score on fold K")
@@ -506,10 +550,10 @@ def main():
         ap.error("--hold-out needs --folds")
     if args.folds is not None and args.hold_out is None and not args.real_data:
         ap.error("--folds needs --hold-out (or --real-data, for decoder sets per fold)")
+    if not 0 <= args.real_lateral_weight <= 1:
+        ap.error("--real-lateral-weight needs a value in [0, 1]")
     if args.real_data and not args.decoders_only:
         ap.error("--real-data needs --decoders-only (SIMP learns real data through `scenecast calibrate`)")
-    if not 0 <= args.real_share < 1:
-        ap.error("--real-share needs a value in [0, 1)")
     torch.manual_seed(args.seed)
     torch.set_num_threads(args.threads)
     rng = np.random.default_rng(args.seed)
