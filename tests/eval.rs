@@ -177,13 +177,7 @@ fn calibrate_fits_held_out_folds_that_eval_applies() {
     let summary =
         scenecast::data::prepare::prepare(&csvs, None, &prep, &Default::default()).unwrap();
     let models = dir.path().join("models");
-    std::fs::create_dir(&models).unwrap();
-    for e in std::fs::read_dir(common::models_dir()).unwrap() {
-        let e = e.unwrap();
-        if e.file_type().unwrap().is_file() {
-            std::fs::copy(e.path(), models.join(e.file_name())).unwrap();
-        }
-    }
+    common::copy_models(&common::models_dir(), &models);
     let calibrate = |folds: &str| {
         let f = dir.path().join("folds.json");
         std::fs::write(&f, folds).unwrap();

@@ -613,12 +613,7 @@ async fn redraws_are_bounded_and_counted() {
 /// A copy of the test models whose manifest `edit` changed.
 fn models_with(edit: impl FnOnce(&mut scenecast::manifest::Manifest)) -> tempfile::TempDir {
     let dir = tempfile::tempdir().unwrap();
-    for e in std::fs::read_dir(common::models_dir()).unwrap() {
-        let e = e.unwrap();
-        if e.file_type().unwrap().is_file() {
-            std::fs::copy(e.path(), dir.path().join(e.file_name())).unwrap();
-        }
-    }
+    common::copy_models(&common::models_dir(), dir.path());
     let path = dir.path().join("manifest.json");
     let mut m: scenecast::manifest::Manifest =
         serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();

@@ -243,15 +243,7 @@ fn decoders_with_real_rows_are_evaluated_on_windows_they_never_saw() {
     // The bundled models, calibrated on these folds (as the README's pipeline does).
     let bundled = std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/models"));
     let start = dir.path().join("start");
-    for sub in ["", "golden"] {
-        std::fs::create_dir_all(start.join(sub)).unwrap();
-        for e in std::fs::read_dir(bundled.join(sub)).unwrap() {
-            let e = e.unwrap();
-            if e.file_type().unwrap().is_file() {
-                std::fs::copy(e.path(), start.join(sub).join(e.file_name())).unwrap();
-            }
-        }
-    }
+    common::copy_models(&bundled, &start);
     common::run_ok(
         Command::new(env!("CARGO_BIN_EXE_scenecast"))
             .args(["calibrate", "--write", "--data"])

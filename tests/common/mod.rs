@@ -21,6 +21,23 @@ pub fn models_dir() -> PathBuf {
     .to_path_buf()
 }
 
+/// Copies a model directory's files and its `golden/` pairs (not the per-fold decoder sets)
+/// into `to`, which is created; tests then edit or train from the copy.
+pub fn copy_models(from: &std::path::Path, to: &std::path::Path) {
+    for sub in ["", "golden"] {
+        if !from.join(sub).is_dir() {
+            continue;
+        }
+        std::fs::create_dir_all(to.join(sub)).expect("model copy dir");
+        for e in std::fs::read_dir(from.join(sub)).expect("model dir") {
+            let e = e.expect("model dir entry");
+            if e.file_type().expect("file type").is_file() {
+                std::fs::copy(e.path(), to.join(sub).join(e.file_name())).expect("copy model file");
+            }
+        }
+    }
+}
+
 /// Runs `cmd` (`what` names it in the message); panics with its output unless it succeeds.
 pub fn run_ok(cmd: &mut std::process::Command, what: &str) -> std::process::Output {
     let out = cmd.output().unwrap_or_else(|e| panic!("{what}: {e}"));
