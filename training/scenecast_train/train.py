@@ -296,6 +296,9 @@ def real_record(args):
             "held_out_sources": held}
 
 
+REAL_SHARE = 0.2  # --real-share's default, for the models it does not name
+
+
 def real_shares(text):
     """`--real-share`: "S" for every decoder, or "S,keep=S2,..." with a share per model."""
     shares = {}
@@ -309,7 +312,7 @@ def real_shares(text):
             raise argparse.ArgumentTypeError(f"{value!r} is not a number")
     if not all(0 <= v < 1 for v in shares.values()):
         raise argparse.ArgumentTypeError("every share needs a value in [0, 1)")
-    return {"default": 0.2, **shares}
+    return {"default": REAL_SHARE, **shares}
 
 
 def share_of(shares, name):
@@ -336,14 +339,14 @@ def train_cvae(root, name, layout, args, rng):
     c_mean, c_std = stats(tr["cond"][fit_rows])
     a_mean, a_std = stats(tr["action"][fit_rows])
     fi, vi = np.flatnonzero(fit_rows), np.flatnonzero(val_rows)
-    real = real_rows(args, name, layout)
-    tr, fi = with_real_rows(tr, fi, real, share_of(args.real_share, name))
+    real, share = real_rows(args, name, layout), share_of(args.real_share, name)
+    tr, fi = with_real_rows(tr, fi, real, share)
     C, Act = t((tr["cond"] - c_mean) / c_std), t((tr["action"] - a_mean) / a_std)
     model = Cvae(C.shape[1], latent=LATENT)
     n_real = 0 if real is None else len(real["action"])
-    # Real rows may teach the longitudinal actions only (--real-lateral-weight 0): NGSIM's
-    # lateral positions are noisy, and its lateral actions cost the simulated lane changes
-    # accuracy while its speeds are what the simulation lacks (docs/motion-models.md).
+    # Real rows may teach the speeds only (--real-lateral-weight 0): their lateral actions cost
+    # the simulated lateral cells and bought none on the real windows, while their speeds are
+    # what the simulation lacks (docs/motion-models.md, measured).
     weight = None
     if n_real and args.real_lateral_weight != 1.0:
         weight = torch.ones(len(tr["action"]), Act.shape[1])
@@ -409,7 +412,7 @@ def train_cvae(root, name, layout, args, rng):
             "columns": ACTION_COLUMNS[layout],
         }
     return export, {"history": history, "held_out": metrics, "real_rows": n_real,
-                    "real_share": share_of(args.real_share, name) if n_real else 0.0,
+                    "real_share": share if n_real else 0.0,
                     "normalisation": norm_record(names, c_mean, c_std)}, te
 
 
@@ -463,7 +466,7 @@ def train_decoder_folds(sets, args, summary, rng):
 
 
 def share_text(shares):
-    """`--real-share` as the manifest's note says it: "20 %", or "20 % (keep 5 %)"."""
+    """`--real-share` as the manifest's note says it: "20%", or "20% (keep 5%)"."""
     rest = [f"{k} {v:.0%}" for k, v in shares.items() if k != "default"]
     return f"{shares['default']:.0%}" + (f" ({', '.join(rest)})" if rest else "")
 
@@ -523,7 +526,7 @@ def main():
                     help="with --decoders-only: prepared real data whose decoder rows join the training rows; "
                          "with --folds, also one decoder set per fold trained without it (folds/<k>/), or with "
                          "--hold-out K only the set without fold K")
-    ap.add_argument("--real-share", type=real_shares, default=real_shares("0.2"), metavar="S[,MODEL=S]",
+    ap.add_argument("--real-share", type=real_shares, default={"default": REAL_SHARE}, metavar="S[,MODEL=S]",
                     help="with --real-data: the real rows are repeated to about this share of each decoder's fit "
                          "rows; MODEL=S sets one model's share (yield, pass, keep, pass_notime; the given-T "
                          "decoders follow their model)")
