@@ -513,6 +513,49 @@ print(json.dumps([mse.tolist(), kl.tolist(), loss.tolist(),
 }
 
 /// Runs a Python snippet in training/ and parses the JSON it prints.
+/// The decoders train for their whole epoch budget and keep the state of the best validation
+/// loss (docs/motion-models.md, "Training length"); SIMP's early stopping still stops after
+/// `--patience` epochs without progress. A one-weight model whose gradient is constant moves
+/// every epoch, so the state kept tells which epoch it came from.
+#[test]
+fn decoders_train_their_whole_budget_and_keep_the_best_state() {
+    let script = r#"
+import argparse, contextlib, io, json, numpy as np, torch
+from scenecast_train.train import fit
+def run(early_stop):
+    model = torch.nn.Linear(1, 1, bias=False)
+    with torch.no_grad():
+        model.weight.fill_(1.0)
+    vals, seen = iter([3.0, 1.0, 2.0, 2.5, 2.7, 2.9]), []
+    def evaluate():
+        seen.append(model.weight.item())
+        return next(vals)
+    args = argparse.Namespace(lr=0.1, batch=4, max_steps=0, patience=2)
+    with contextlib.redirect_stdout(io.StringIO()):  # the per-epoch log
+        history = fit("toy", lambda b: model.weight.sum(), evaluate, model.parameters, 4, args,
+                      np.random.default_rng(0), 6, early_stop=early_stop)
+    return [len(history), model.weight.item(), seen]
+print(json.dumps([run(False), run(True)]))
+"#;
+    let v: Vec<(usize, f64, Vec<f64>)> = python_json(script, "fit's budget");
+    let (budget, stopped) = (&v[0], &v[1]);
+    assert_eq!(budget.0, 6, "every epoch of the budget runs");
+    assert_eq!(
+        stopped.0, 4,
+        "two epochs without progress after the best stop it"
+    );
+    for (n, kept, seen) in [budget, stopped] {
+        assert_eq!(
+            *kept, seen[1],
+            "the state of the best validation loss is kept ({n} epochs)"
+        );
+        assert!(
+            seen.windows(2).all(|w| w[1] < w[0]),
+            "the weight moved every epoch: {seen:?}"
+        );
+    }
+}
+
 fn python_json<T: serde::de::DeserializeOwned>(script: &str, what: &str) -> T {
     let out = common::run_ok(
         Command::new("python3")

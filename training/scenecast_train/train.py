@@ -72,8 +72,10 @@ def batches(n, size, rng):
         yield idx[i:i + size]
 
 
-def fit(name, step_fn, eval_fn, params, n_train, args, rng, max_epochs, weight_decay=0.0, batch_fn=None):
-    """Adam with early stopping on the validation loss; returns the best state and history.
+def fit(name, step_fn, eval_fn, params, n_train, args, rng, max_epochs, weight_decay=0.0, batch_fn=None,
+        early_stop=True):
+    """Adam, keeping the state of the best validation loss; with `early_stop`, stops after
+    `args.patience` epochs without a better one. Returns the history.
     `batch_fn(rng)` yields the batches of an epoch (default: a permutation of the fit rows)."""
     opt = torch.optim.AdamW(params(), lr=args.lr, weight_decay=weight_decay)
     best, best_state, bad, history = math.inf, None, 0, []
@@ -103,7 +105,7 @@ def fit(name, step_fn, eval_fn, params, n_train, args, rng, max_epochs, weight_d
             best_state = {k: v.detach().clone() for k, v in params.__self__.state_dict().items()}
         else:
             bad += 1
-            if bad >= args.patience:
+            if early_stop and bad >= args.patience:
                 log(f"[{name}] early stop at epoch {epoch} (best val {best:.4f})")
                 break
         if args.max_steps and steps >= args.max_steps:
@@ -322,8 +324,8 @@ def share_of(shares, name):
 
 def with_real_rows(tr, fi, real, share):
     """`tr` with the real rows appended, and the fit indices with the real ones repeated so
-    that they make about `share` of them (validation stays on the simulated rows, so early
-    stopping compares like with like)."""
+    that they make about `share` of them (validation stays on the simulated rows, so the
+    epoch kept is chosen on like for like)."""
     if real is None or not len(real["action"]):
         return tr, fi
     n = len(tr["action"])
@@ -365,7 +367,7 @@ def train_cvae(root, name, layout, args, rng):
             """A fresh draw of T_j for `rows`, normalised like the rest of the condition."""
             return (perturbed_ttlc(t_raw[rows], args.ttlc_noise, gen) - float(c_mean[-1])) / float(c_std[-1])
 
-        # Validation sees one fixed draw, so that early stopping compares like with like.
+        # Validation sees one fixed draw, so that the epochs compare like with like.
         C_val = C.clone()
         C_val[:, -1] = noisy_t(slice(None))
 
@@ -392,7 +394,10 @@ def train_cvae(root, name, layout, args, rng):
         return cvae_loss(recon, act, mu, logvar, None if weight is None else weight[rows])[0]
 
     step, evaluate = step_and_evaluate(model, loss_of, fi, vi)
-    history = fit(f"{name}/{layout}", step, evaluate, model.parameters, len(fi), args, rng, args.cvae_epochs)
+    # A fixed budget, not early stopping: the per-step loss keeps falling after the roll-outs'
+    # lateral error has started to grow (docs/motion-models.md, "Training length").
+    history = fit(f"{name}/{layout}", step, evaluate, model.parameters, len(fi), args, rng, args.cvae_epochs,
+                  early_stop=False)
     model.eval()
     export = DecoderExport(model, c_mean, c_std, a_mean, a_std).eval()
     metrics = {}
@@ -492,8 +497,10 @@ def main():
     ap.add_argument("--batch", type=int, default=512)
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--max-epochs", type=int, default=15, help="SIMP epochs at most")
-    ap.add_argument("--cvae-epochs", type=int, default=80, help="epochs at most per CVAE (they are cheap)")
-    ap.add_argument("--patience", type=int, default=3)
+    ap.add_argument("--cvae-epochs", type=int, default=12,
+                    help="epochs per CVAE, run in full (no early stopping; the state of the best validation loss is kept): "
+                         "chosen by the roll-outs on the training split (docs/motion-models.md)")
+    ap.add_argument("--patience", type=int, default=3, help="SIMP: epochs without a better validation loss before stopping")
     ap.add_argument("--simp-dropout", type=float, default=0.1)
     ap.add_argument("--simp-weight-decay", type=float, default=0.0)
     ap.add_argument("--area-balance", choices=["none", "weights", "sampling"], default="none",
