@@ -512,7 +512,6 @@ print(json.dumps([mse.tolist(), kl.tolist(), loss.tolist(),
     );
 }
 
-/// Runs a Python snippet in training/ and parses the JSON it prints.
 /// The decoders train for their whole epoch budget and keep the state of the best validation
 /// loss (docs/motion-models.md, "Training length"); SIMP's early stopping still stops after
 /// `--patience` epochs without progress. A one-weight model whose gradient is constant moves
@@ -556,6 +555,7 @@ print(json.dumps([run(False), run(True)]))
     }
 }
 
+/// Runs a Python snippet in training/ and parses the JSON it prints.
 fn python_json<T: serde::de::DeserializeOwned>(script: &str, what: &str) -> T {
     let out = common::run_ok(
         Command::new("python3")
