@@ -152,8 +152,10 @@ paths:
         overloaded, over_budget, deadline_exceeded, not_ready),
         scenecast_connection_errors_total{kind=header_timeout|headers_too_large|bad_request|incomplete|io|accept}
         (protocol-level refusals such as 431 and 400 that never reach a route),
-        scenecast_connections_open, scenecast_out_of_distribution_targets_total and
-        scenecast_out_of_distribution_inputs_total{feature}. Redraw rate per motion model =
+        scenecast_connections_open, scenecast_out_of_distribution_targets_total,
+        scenecast_out_of_distribution_inputs_total{feature} and
+        scenecast_beyond_calibration_targets_total (targets answered with less than the whole
+        real-road calibration: calibration_strength below 1). Redraw rate per motion model =
         rate(scenecast_redraws_total) / rate(scenecast_samples_total).
       responses:
         '200':
@@ -511,6 +513,11 @@ components:
           type: array
           description: 'SIMP inputs far outside the training data (past the manifest''s training range by more than 10 % of its width): trust this prediction less. Empty when none are, or when the models record no training ranges.'
           items: { $ref: '#/components/schemas/OutOfRange' }
+        calibration_strength:
+          type: number
+          minimum: 0
+          maximum: 1
+          description: 'How much of the real-road calibration of SIMP''s weights applies to this target: 1 at the speeds it was fitted on, 0 beyond them (the weights are then the network''s own, trained on simulation), between in the fade. Absent when the models carry no calibration.'
         state:
           type: object
           additionalProperties: false

@@ -695,6 +695,67 @@ async fn the_manifest_calibration_is_applied_to_every_answer() {
     }
 }
 
+/// The weights' calibration applies at the speeds it was fitted on and fades beyond them: with
+/// a support of full strength to 2 m/s and none from 4 m/s, a calibration that pushes every
+/// lane-change logit down by 30 does so in full at 1 m/s, by 15 at 3 m/s and not at 6 m/s,
+/// where the answer is the uncalibrated one; the response says how much applied, and /metrics
+/// counts the targets that got less than all of it.
+#[tokio::test]
+async fn the_weight_calibration_fades_beyond_its_speeds() {
+    use scenecast::simp_calibration::{CalibrationSpec, SimpCalibration, SpeedSupport};
+    let dir = models_with(|m| {
+        m.simp_calibration = Some(CalibrationSpec {
+            fitted_on: "test".into(),
+            data_sha256: "none".into(),
+            served: SimpCalibration {
+                area_bias: [-30.0, -30.0, -30.0, -30.0, 0.0],
+                speed_support: Some(SpeedSupport {
+                    min: 0.0,
+                    full_from: 0.0,
+                    full_to: 2.0,
+                    max: 4.0,
+                }),
+                ..Default::default()
+            },
+            folds: vec![],
+        })
+    });
+    let s = InProcess::start_with(|a| a.models = dir.path().to_path_buf());
+    let plain = InProcess::start();
+    let weights = |r: &Value| -> Vec<f64> {
+        r["predictions"][0]["areas"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|a| a["weight"].as_f64().unwrap())
+            .collect()
+    };
+    let log_odds = |w: &[f64]| (w[0] / w[4]).ln();
+    for (v, strength) in [(1.0, 1.0), (3.0, 0.5), (6.0, 0.0)] {
+        let (status, cal) = s.post(&at_speed(v)).await;
+        assert_eq!(status, 200, "{cal}");
+        let (_, raw) = plain.post(&at_speed(v)).await;
+        assert_eq!(
+            cal["predictions"][0]["calibration_strength"],
+            json!(strength)
+        );
+        assert!(raw["predictions"][0].get("calibration_strength").is_none());
+        let shift = log_odds(&weights(&cal)) - log_odds(&weights(&raw));
+        assert!(
+            (shift + 30.0 * strength).abs() < 1e-6,
+            "{v} m/s: log odds moved by {shift}"
+        );
+    }
+    let (_, text) = s.get("/metrics").await;
+    let counted = text
+        .lines()
+        .find(|l| l.starts_with("scenecast_beyond_calibration_targets_total"))
+        .and_then(|l| l.rsplit(' ').next())
+        .and_then(|v| v.parse::<f64>().ok());
+    // Only this test's models carry a calibration, so only its two faded targets count.
+    assert_eq!(counted, Some(2.0), "{text}");
+}
+
 /// A target whose inputs leave the manifest's training ranges is flagged in the response and
 /// counted in /metrics; one inside them is not.
 #[tokio::test]

@@ -659,6 +659,11 @@ pub struct TargetPrediction {
     /// the models record no training ranges): trust this prediction less.
     #[serde(default)]
     pub out_of_distribution: Vec<OutOfRange>,
+    /// How much of the real-road calibration of SIMP's weights applies here: 1 at the speeds it
+    /// was fitted on, 0 beyond them (the weights are then the network's own), between in the
+    /// fade. Absent when the models carry no calibration.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibration_strength: Option<f64>,
     /// The state the prediction starts from, when the tracker estimated it from a history.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub state: Option<TrackedState>,

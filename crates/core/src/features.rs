@@ -37,6 +37,9 @@ const EGO_FIELDS: [&str; 10] = [
     "ego_time_to_right_mark",
 ];
 
+/// Index of `ego_speed` (the predicted vehicle's speed) in the SIMP features.
+pub const EGO_SPEED: usize = 0;
+
 /// Longest time to a lane mark a feature reports (s): the vehicle is not heading for it.
 pub const MAX_TIME_TO_MARK_S: f64 = 10.0;
 
@@ -377,6 +380,7 @@ mod tests {
     #[test]
     fn names_match_lengths() {
         assert_eq!(SIMP_FEATURES.len(), N_SIMP_FEATURES);
+        assert_eq!(SIMP_FEATURES[EGO_SPEED], "ego_speed");
         let len = |m, l| condition_len(m, l);
         use StateLayout::{Lateral, Paper};
         assert_eq!(len(MotionModel::Keep, Paper), 4);

@@ -15,6 +15,15 @@
 //! The keep area's distribution is left as trained (its y_t is a window length, not a time to a
 //! crossing, and the real keep outcomes already pass the final-state check).
 //!
+//! The weights' correction applies in full only at the speeds of the rows it was fitted on
+//! ([`SpeedSupport`]) and fades to none beyond them: fitted on congested US-101 traffic, it
+//! carries that road's balance of lane changes and its drivers' wander, which say nothing
+//! about free flow, where SIMP's own training (simulated freeways) is the better guide. Its
+//! temperature, biases and linear term fade together: they were fitted jointly, and a
+//! temperature without its biases is a correction fitted on nothing. The TTLC map corrects
+//! SIMP itself (fitted on US-101, it also cuts the TTLC error on simulated free-flow freeways
+//! it never saw from 0.95 to 0.67 s) and applies at every speed.
+//!
 //! The manifest carries the served calibration (fitted on every fold) and one held-out
 //! calibration per fold, which the evaluation applies to that fold's windows only.
 //!
@@ -22,7 +31,7 @@
 //! where raw outputs become served ones, so `simp` depends on this module and not both ways.
 
 use crate::areas::{Area, N_AREAS};
-use crate::features::N_SIMP_FEATURES;
+use crate::features::{EGO_SPEED, N_SIMP_FEATURES};
 use crate::gmm::{Gmm2, MIN_SIGMA};
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
@@ -83,6 +92,77 @@ pub struct SimpCalibration {
     pub ttlc_gain: f64,
     /// Factor on every lane-change component's sigma_s.
     pub destination_spread: f64,
+    /// The speeds the fit rows covered, where the weights' correction applies; none: at every
+    /// speed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub speed_support: Option<SpeedSupport>,
+}
+
+/// The predicted vehicle's speeds (m/s) where a weight correction holds: in full between the
+/// 1st and
+/// 99th percentile of its fit rows' speeds, fading linearly to nothing at their slowest and
+/// fastest row, and nothing beyond (docs/simp-calibration.md, "Where it applies").
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SpeedSupport {
+    /// Slowest fit row: no calibration below.
+    pub min: f64,
+    /// 1st percentile: full calibration from here ...
+    pub full_from: f64,
+    /// ... to the 99th percentile.
+    pub full_to: f64,
+    /// Fastest fit row: no calibration above.
+    pub max: f64,
+}
+
+/// Lower and upper quantile of the fit rows' speeds between which a calibration applies in full.
+const FULL_SUPPORT_QUANTILES: (f64, f64) = (0.01, 0.99);
+
+impl SpeedSupport {
+    /// The support of the speeds in `speeds` (any order; none: `None`).
+    pub fn of(speeds: &[f64]) -> Option<SpeedSupport> {
+        let mut v: Vec<f64> = speeds.iter().copied().filter(|s| s.is_finite()).collect();
+        if v.is_empty() {
+            return None;
+        }
+        v.sort_by(f64::total_cmp);
+        // Nearest rank on the sorted speeds.
+        let q = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
+        Some(SpeedSupport {
+            min: v[0],
+            full_from: q(FULL_SUPPORT_QUANTILES.0),
+            full_to: q(FULL_SUPPORT_QUANTILES.1),
+            max: v[v.len() - 1],
+        })
+    }
+
+    /// How much of the calibration applies at `speed`: 1 inside the full range, 0 outside the
+    /// fit rows' range, linear between.
+    pub fn strength(&self, speed: f64) -> f64 {
+        if speed < self.full_from {
+            if speed <= self.min {
+                0.0
+            } else {
+                (speed - self.min) / (self.full_from - self.min)
+            }
+        } else if speed > self.full_to {
+            if speed >= self.max {
+                0.0
+            } else {
+                (self.max - speed) / (self.max - self.full_to)
+            }
+        } else {
+            1.0
+        }
+    }
+
+    fn check(&self) -> bool {
+        [self.min, self.full_from, self.full_to, self.max]
+            .iter()
+            .all(|v| v.is_finite())
+            && self.min <= self.full_from
+            && self.full_from <= self.full_to
+            && self.full_to <= self.max
+    }
 }
 
 impl Default for SimpCalibration {
@@ -96,6 +176,7 @@ impl Default for SimpCalibration {
             ttlc_shift: 0.0,
             ttlc_gain: 1.0,
             destination_spread: 1.0,
+            speed_support: None,
         }
     }
 }
@@ -167,6 +248,11 @@ impl SimpCalibration {
             && self.feature_std.iter().all(|&v| v > 0.0 && v.is_finite())
             && self.feature_mean.iter().all(|v| v.is_finite())
             && self.feature_weights.iter().flatten().all(|v| v.is_finite());
+        if self.speed_support.is_some_and(|s| !s.check()) {
+            return Err(
+                "speed_support needs finite speeds, min <= full_from <= full_to <= max".into(),
+            );
+        }
         if !linear_ok {
             return Err(format!(
                 "the linear term needs {N_SIMP_FEATURES} finite weights, means and positive \
@@ -182,8 +268,16 @@ impl SimpCalibration {
         }
     }
 
-    /// Calibrated area weights of one raw output.
+    /// How much of the weights' correction applies to a target with these SIMP features (0 to 1).
+    pub fn strength(&self, features: &[f32; N_SIMP_FEATURES]) -> f64 {
+        self.speed_support
+            .map_or(1.0, |s| s.strength(features[EGO_SPEED] as f64))
+    }
+
+    /// Calibrated area weights of one raw output: the calibrated logits where the correction
+    /// applies in full, the raw ones where it does not, interpolated between.
     pub fn weights(&self, raw: &RawSimp, mask: &[bool; N_AREAS]) -> [f64; N_AREAS] {
+        let lambda = self.strength(&raw.features);
         // The linear term in the standardised features (empty vectors: none).
         let mut linear = [0.0; N_AREAS];
         for (((w, m), sd), &x) in self
@@ -199,7 +293,8 @@ impl SimpCalibration {
             }
         }
         let z: [f64; N_AREAS] = std::array::from_fn(|a| {
-            raw.logits[a] / self.temperature + self.area_bias[a] + linear[a]
+            let calibrated = raw.logits[a] / self.temperature + self.area_bias[a] + linear[a];
+            lambda * calibrated + (1.0 - lambda) * raw.logits[a]
         });
         masked_softmax(&z, mask)
     }
@@ -267,9 +362,14 @@ const GAIN_RANGE: (f64, f64) = (0.25, 4.0);
 /// Fits every parameter on `rows`: the weights (with the linear term if `linear`) by maximum
 /// likelihood of the true area, the TTLC map by least squares of the true area's mean TTLC on
 /// lane-change frames, the destination spread by maximum likelihood of the true y_s given the
-/// true y_t on those frames.
+/// true y_t on those frames; and the speeds they cover. Every parameter is fitted as if applied
+/// in full (inside the support's full range, where 98 % of the rows are, it is).
 pub fn fit(rows: &[&FitRow], linear: bool) -> SimpCalibration {
     let mut cal = fit_weights(rows, linear);
+    let speeds: Vec<f64> = rows
+        .iter()
+        .map(|r| r.raw.features[EGO_SPEED] as f64)
+        .collect();
     let lane_changes: Vec<&FitRow> = rows
         .iter()
         .copied()
@@ -277,6 +377,7 @@ pub fn fit(rows: &[&FitRow], linear: bool) -> SimpCalibration {
         .collect();
     (cal.ttlc_shift, cal.ttlc_gain) = fit_ttlc(&lane_changes);
     cal.destination_spread = fit_destination_spread(&lane_changes, &cal);
+    cal.speed_support = SpeedSupport::of(&speeds);
     cal
 }
 
@@ -656,5 +757,104 @@ mod tests {
         // Every truth is then at its component's mean, so y_s = 0 is at its conditional mean:
         // the narrowest destination spread wins.
         assert_eq!(cal.destination_spread, 0.5);
+    }
+
+    /// Percentiles of 0, 1, ..., 100 m/s by nearest rank (101 speeds: rank = p * 100), and the
+    /// strength at a few speeds worked out by hand.
+    #[test]
+    fn speed_support_by_hand() {
+        let speeds: Vec<f64> = (0..=100).rev().map(f64::from).collect();
+        let s = SpeedSupport::of(&speeds).unwrap();
+        assert_eq!(
+            (s.min, s.full_from, s.full_to, s.max),
+            (0.0, 1.0, 99.0, 100.0)
+        );
+        for (v, want) in [
+            (-1.0, 0.0),
+            (0.0, 0.0),
+            (0.25, 0.25),
+            (1.0, 1.0),
+            (50.0, 1.0),
+            (99.0, 1.0),
+            (99.75, 0.25),
+            (100.0, 0.0),
+            (130.0, 0.0),
+        ] {
+            assert!(
+                (s.strength(v) - want).abs() < 1e-12,
+                "{v}: {}",
+                s.strength(v)
+            );
+        }
+        // Where the slowest rows are at the 1st percentile already, those speeds are inside.
+        let stopped = SpeedSupport::of(&[0.0, 0.0, 0.0, 5.0, 10.0]).unwrap();
+        assert_eq!(stopped.strength(0.0), 1.0);
+        assert_eq!(SpeedSupport::of(&[f64::NAN]), None);
+    }
+
+    /// Outside the support the weights are the raw ones; half-way into the fade every weight
+    /// parameter counts half. The TTLC map applies at every speed.
+    #[test]
+    fn weight_calibration_fades_outside_its_speeds() {
+        let cal = SimpCalibration {
+            temperature: 2.0,
+            area_bias: [1.0, 0.0, 0.0, 0.0, 0.0],
+            ttlc_shift: 0.5,
+            ttlc_gain: 2.0,
+            speed_support: Some(SpeedSupport {
+                min: 0.0,
+                full_from: 0.0,
+                full_to: 20.0,
+                max: 24.0,
+            }),
+            ..Default::default()
+        };
+        assert!(cal.check().is_ok());
+        let mut r = row([0.4, -1.0, 2.0, 0.0, 1.0], 4, 2.0, 2.0);
+        let at = |speed: f32, r: &mut FitRow| {
+            r.raw.features[EGO_SPEED] = speed;
+            cal.apply(r.raw.clone(), &r.mask)
+        };
+        let beyond = at(30.0, &mut r);
+        assert_eq!(beyond.weights, masked_softmax(&r.raw.logits, &r.mask));
+        let full = at(10.0, &mut r);
+        let z_full: [f64; N_AREAS] =
+            std::array::from_fn(|a| r.raw.logits[a] / 2.0 + cal.area_bias[a]);
+        assert_eq!(full.weights, masked_softmax(&z_full, &r.mask));
+        // 22 m/s: strength 0.5. Logit 0.4 -> 0.5 * (0.4 / 2 + 1) + 0.5 * 0.4 = 0.8, keep's
+        // 1 -> 0.5 * 0.5 + 0.5 * 1 = 0.75, and so on.
+        let half = at(22.0, &mut r);
+        let z_half = [0.8, -0.75, 1.5, 0.0, 0.75];
+        let want = masked_softmax(&z_half, &r.mask);
+        assert!(
+            half.weights
+                .iter()
+                .zip(want)
+                .all(|(a, b)| (a - b).abs() < 1e-12)
+        );
+        // mu_t 0.5 + 2 * 2 at every speed; the keep area as trained.
+        for out in [&beyond, &full, &half] {
+            assert_eq!(out.gmms[0].components[0].mu[1], 4.5);
+            assert_eq!(out.gmms[4], r.raw.gmms[4]);
+        }
+    }
+
+    /// The fit records the speeds of the rows it was fitted on.
+    #[test]
+    fn fit_records_its_speed_support() {
+        let rows: Vec<FitRow> = (0..=100)
+            .map(|i| {
+                let mut r = row([0.0; N_AREAS], 4, 2.0, 2.0);
+                r.raw.features[EGO_SPEED] = 0.2 * i as f32;
+                r
+            })
+            .collect();
+        let cal = fit(&rows.iter().collect::<Vec<_>>(), false);
+        let s = cal.speed_support.unwrap();
+        assert!(s.min == 0.0 && (s.max - 20.0).abs() < 1e-5, "{s:?}");
+        assert!(
+            (s.full_from - 0.2).abs() < 1e-6 && (s.full_to - 19.8).abs() < 1e-5,
+            "{s:?}"
+        );
     }
 }

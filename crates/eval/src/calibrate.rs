@@ -144,7 +144,7 @@ pub fn calibrate(
         .collect();
     let spec = CalibrationSpec {
         fitted_on: format!(
-            "{}: {} sources, {} frames, {k}-fold over disjoint window groups{}{}",
+            "{}: {} sources, {} frames, {k}-fold over disjoint window groups{}{}{}",
             prepared.display(),
             sources.len(),
             simp_rows.len(),
@@ -157,7 +157,11 @@ pub fn calibrate(
                 "; temperature, biases and linear feature term"
             } else {
                 "; temperature and biases only"
-            }
+            },
+            fits[k].speed_support.map_or(String::new(), |s| format!(
+                "; applied in full at {:.1}-{:.1} m/s, fading to none at {:.1} and {:.1} m/s",
+                s.full_from, s.full_to, s.min, s.max
+            ))
         ),
         data_sha256: summary.data_sha256,
         served: fits[k].clone(),

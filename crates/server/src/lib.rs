@@ -207,6 +207,7 @@ mod metric {
     pub const MODEL_INFO: &str = "scenecast_model_info";
     pub const OOD_TARGETS: &str = "scenecast_out_of_distribution_targets_total";
     pub const OOD_INPUTS: &str = "scenecast_out_of_distribution_inputs_total";
+    pub const BEYOND_CALIBRATION: &str = "scenecast_beyond_calibration_targets_total";
 }
 
 /// The process-wide Prometheus recorder; installed once, shared by every server in the process.
@@ -626,6 +627,9 @@ fn encode(resp: &scenecast_core::api::PredictResponse, max_bytes: u64) -> Result
         }
         for f in &t.out_of_distribution {
             metrics::counter!(metric::OOD_INPUTS, "feature" => f.feature.clone()).increment(1);
+        }
+        if t.calibration_strength.is_some_and(|s| s < 1.0) {
+            metrics::counter!(metric::BEYOND_CALIBRATION).increment(1);
         }
         for a in &t.areas {
             if let Some(r) = &a.redraws {
