@@ -99,9 +99,8 @@ pub struct SimpCalibration {
 }
 
 /// The predicted vehicle's speeds (m/s) where a weight correction holds: in full between the
-/// 1st and
-/// 99th percentile of its fit rows' speeds, fading linearly to nothing at their slowest and
-/// fastest row, and nothing beyond (docs/simp-calibration.md, "Where it applies").
+/// 1st and 99th percentile of its fit rows' speeds, fading linearly to nothing at their slowest
+/// and fastest row, and nothing beyond (docs/simp-calibration.md, "Where it applies").
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct SpeedSupport {
     /// Slowest fit row: no calibration below.
