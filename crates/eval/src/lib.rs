@@ -541,6 +541,9 @@ pub struct Report {
     /// Frames whose SIMP input the service would flag out of distribution, and how often each
     /// feature was flagged (None: the models record no training ranges).
     pub out_of_distribution: Option<(u64, BTreeMap<String, u64>)>,
+    /// Frames beyond the speeds of their SIMP calibration: (weights' correction applied in
+    /// part, not at all); None without a calibration.
+    pub beyond_calibration: Option<(u64, u64)>,
     /// Wall time of the run (s).
     pub seconds: f64,
     /// Scenes to draw (not in the JSON).
@@ -616,6 +619,7 @@ pub fn evaluate(
         simp,
         simp_uncalibrated,
         out_of_distribution,
+        beyond_calibration,
     } = simp_phase(&models, &summary, &simp_rows, opts)?;
     let case_fold: Vec<Option<usize>> = case_row.iter().map(|&r| calibration.row_fold[r]).collect();
     let decoders = DecoderUse::new(&models, &summary, &calibration, loader)?;
@@ -663,6 +667,7 @@ pub fn evaluate(
         decoders: decoders.description,
         simp_uncalibrated,
         out_of_distribution,
+        beyond_calibration,
         seconds: started.elapsed().as_secs_f64(),
         scenes,
     })
@@ -676,6 +681,7 @@ struct SimpPhase {
     simp: SimpMetrics,
     simp_uncalibrated: SimpMetrics,
     out_of_distribution: Option<(u64, BTreeMap<String, u64>)>,
+    beyond_calibration: Option<(u64, u64)>,
 }
 
 /// SIMP once over every frame; the cases read their frame's output.
@@ -696,12 +702,25 @@ fn simp_phase(
         .collect();
     let simp_uncalibrated = simp_metrics(simp_rows, &uncalibrated, None, &opts.sampler);
     drop(uncalibrated);
+    // How much of each frame's calibration applied: (in part, not at all).
+    let mut beyond = (0, 0);
+    let mut any_calibration = false;
     let simp_out: Vec<SimpOutput> = raw
         .into_iter()
         .zip(simp_rows)
         .zip(&calibration.row_fold)
-        .map(|((raw, r), &fold)| calibration.of(fold).apply(raw, &r.mask))
+        .map(|((raw, r), &fold)| {
+            let cal = calibration.of(fold);
+            if !cal.is_identity() {
+                any_calibration = true;
+                let strength = cal.strength(&raw.features);
+                beyond.0 += (strength < 1.0) as u64;
+                beyond.1 += (strength == 0.0) as u64;
+            }
+            cal.apply(raw, &r.mask)
+        })
         .collect();
+    let beyond_calibration = any_calibration.then_some(beyond);
     let out_of_distribution = models
         .manifest
         .training_ranges
@@ -716,6 +735,7 @@ fn simp_phase(
         simp,
         simp_uncalibrated,
         out_of_distribution,
+        beyond_calibration,
     })
 }
 

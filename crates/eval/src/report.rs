@@ -408,6 +408,18 @@ fn simp_section(s: &mut String, r: &Report) {
         );
     }
     s.push('\n');
+    if let Some((part, none)) = r.beyond_calibration {
+        let share = |k: u64| f3((m.rows > 0).then(|| k as f64 / m.rows as f64));
+        let _ = writeln!(
+            s,
+            "Frames beyond the speeds the SIMP calibration was fitted on, where its weights' \
+             correction fades (docs/simp-calibration.md, \"Where it applies\"): {part} of {} \
+             ({}), {none} of them ({}) beyond its fastest fit row, with SIMP's own weights.\n",
+            m.rows,
+            share(part),
+            share(none)
+        );
+    }
     if let Some((n, per)) = &r.out_of_distribution {
         let mut top: Vec<(&String, &u64)> = per.iter().collect();
         top.sort_by(|a, b| b.1.cmp(a.1).then(a.0.cmp(b.0)));
