@@ -114,6 +114,23 @@ test("a prediction is drawn: road, vehicles, samples, areas by weight, TTLC dens
   await page.close();
 });
 
+test("a target faster than the real-road calibration's speeds says how much of it applied", async () => {
+  const { page, problems } = await open();
+  const body = JSON.parse(await page.inputValue("#body"));
+  // The example's target (about 14 m/s) is inside; at 30 m/s it is past the fastest real frame.
+  await predict(page);
+  assert.equal(await page.$$eval(".beyond-calibration", (ds) => ds.length), 0);
+  body.scene.vehicles.find((v) => v.id === body.targets[0]).speed = 30;
+  await page.fill("#body", JSON.stringify(body));
+  const { status, body: answer } = await predict(page);
+  assert.equal(status, 200);
+  assert.equal(answer.predictions[0].calibration_strength, 0);
+  const notes = await page.$$eval(".beyond-calibration", (ds) => ds.map((d) => d.textContent));
+  assert.deepEqual(notes, ["beyond the speeds of SIMP's real-road calibration: 0 % of it applied"]);
+  assert.deepEqual(problems, []);
+  await page.close();
+});
+
 test("the options go into the request: samples, horizon, seed, samples drawn", async () => {
   const { page } = await open();
   await page.fill("#samples", "16");
