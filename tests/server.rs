@@ -622,6 +622,28 @@ fn models_with(edit: impl FnOnce(&mut scenecast::manifest::Manifest)) -> tempfil
     dir
 }
 
+/// A copy of the test models served with calibration `cal`.
+fn models_calibrated(cal: scenecast::simp_calibration::SimpCalibration) -> tempfile::TempDir {
+    models_with(|m| {
+        m.simp_calibration = Some(scenecast::simp_calibration::CalibrationSpec {
+            fitted_on: "test".into(),
+            data_sha256: "none".into(),
+            served: cal,
+            folds: vec![],
+        })
+    })
+}
+
+/// The first target's area weights in a response.
+fn weights(r: &Value) -> Vec<f64> {
+    r["predictions"][0]["areas"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|a| a["weight"].as_f64().unwrap())
+        .collect()
+}
+
 /// P's speed set to `v` in the standard request.
 fn at_speed(v: f64) -> Value {
     let mut body = request(json!([1]), 16, 3);
@@ -639,27 +661,9 @@ fn at_speed(v: f64) -> Value {
 #[tokio::test]
 async fn the_manifest_calibration_is_applied_to_every_answer() {
     use scenecast::features::{N_SIMP_FEATURES, SIMP_FEATURES};
-    use scenecast::simp_calibration::{CalibrationSpec, SimpCalibration};
-    let copy = |cal: SimpCalibration| {
-        models_with(|m| {
-            m.simp_calibration = Some(CalibrationSpec {
-                fitted_on: "test".into(),
-                data_sha256: "none".into(),
-                served: cal,
-                folds: vec![],
-            })
-        })
-    };
-    let weights = |r: &Value| -> Vec<f64> {
-        r["predictions"][0]["areas"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|a| a["weight"].as_f64().unwrap())
-            .collect()
-    };
+    use scenecast::simp_calibration::SimpCalibration;
 
-    let keep_only = copy(SimpCalibration {
+    let keep_only = models_calibrated(SimpCalibration {
         area_bias: [-30.0, -30.0, -30.0, -30.0, 0.0],
         ..Default::default()
     });
@@ -674,7 +678,7 @@ async fn the_manifest_calibration_is_applied_to_every_answer() {
     let speed = SIMP_FEATURES.iter().position(|n| n == "ego_speed").unwrap();
     let mut fw = vec![[0.0; 5]; N_SIMP_FEATURES];
     fw[speed][0] = 2.0;
-    let linear = copy(SimpCalibration {
+    let linear = models_calibrated(SimpCalibration {
         feature_weights: fw,
         feature_mean: vec![0.0; N_SIMP_FEATURES],
         feature_std: vec![1.0; N_SIMP_FEATURES],
@@ -702,34 +706,19 @@ async fn the_manifest_calibration_is_applied_to_every_answer() {
 /// counts the targets that got less than all of it.
 #[tokio::test]
 async fn the_weight_calibration_fades_beyond_its_speeds() {
-    use scenecast::simp_calibration::{CalibrationSpec, SimpCalibration, SpeedSupport};
-    let dir = models_with(|m| {
-        m.simp_calibration = Some(CalibrationSpec {
-            fitted_on: "test".into(),
-            data_sha256: "none".into(),
-            served: SimpCalibration {
-                area_bias: [-30.0, -30.0, -30.0, -30.0, 0.0],
-                speed_support: Some(SpeedSupport {
-                    min: 0.0,
-                    full_from: 0.0,
-                    full_to: 2.0,
-                    max: 4.0,
-                }),
-                ..Default::default()
-            },
-            folds: vec![],
-        })
+    use scenecast::simp_calibration::{SimpCalibration, SpeedSupport};
+    let dir = models_calibrated(SimpCalibration {
+        area_bias: [-30.0, -30.0, -30.0, -30.0, 0.0],
+        speed_support: Some(SpeedSupport {
+            min: 0.0,
+            full_from: 0.0,
+            full_to: 2.0,
+            max: 4.0,
+        }),
+        ..Default::default()
     });
     let s = InProcess::start_with(|a| a.models = dir.path().to_path_buf());
     let plain = InProcess::start();
-    let weights = |r: &Value| -> Vec<f64> {
-        r["predictions"][0]["areas"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|a| a["weight"].as_f64().unwrap())
-            .collect()
-    };
     let log_odds = |w: &[f64]| (w[0] / w[4]).ln();
     for (v, strength) in [(1.0, 1.0), (3.0, 0.5), (6.0, 0.0)] {
         let (status, cal) = s.post(&at_speed(v)).await;
