@@ -58,8 +58,6 @@ struct TargetPlan {
     /// Whether the ego takes part in each area (reference or observed vehicle).
     ego_in: [bool; N_AREAS],
     state: Option<TrackedState>,
-    /// How much of SIMP's weight calibration applied (none without a calibration).
-    calibration_strength: Option<f64>,
 }
 
 /// One sampling task: (prediction set, target, area). Set 0 is the prediction without a plan,
@@ -129,13 +127,11 @@ impl Predictor {
             None => vec![vec![]; feats.len()],
         };
         let ego = req.ego.as_ref().map(|e| e.id);
-        let calibration = self.models.simp.calibration();
         let plans = prepared
             .into_iter()
             .zip(outs)
-            .zip(&feats)
             .enumerate()
-            .map(|(t, (((p, mut areas), simp), x))| {
+            .map(|(t, ((p, mut areas), simp))| {
                 let what_if = req.what_if.get(t).unwrap_or(&WhatIf::NONE);
                 let weights = what_if.weights(&simp.weights);
                 let n = sampler::allocate(&weights, req.samples, req.sampler.min_weight);
@@ -159,8 +155,6 @@ impl Predictor {
                         lateral_velocity: p.lateral_velocity,
                         acceleration: p.acceleration,
                     }),
-                    calibration_strength: (!calibration.is_identity())
-                        .then(|| calibration.strength(x)),
                 }
             })
             .collect();
@@ -451,7 +445,7 @@ fn target_predictions(
             areas,
             redraws,
             out_of_distribution: ood.clone(),
-            calibration_strength: plan.calibration_strength,
+            calibration_strength: plan.simp.calibration_strength,
             state: plan.state,
         });
     }

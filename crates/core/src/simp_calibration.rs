@@ -43,6 +43,9 @@ pub struct SimpOutput {
     pub weights: [f64; N_AREAS],
     /// Per-area GMM over [y_s, y_t].
     pub gmms: Vec<Gmm2>,
+    /// How much of the weights' calibration applied (0 to 1); none when the calibration is
+    /// the identity (the models carry none).
+    pub calibration_strength: Option<f64>,
 }
 
 /// Softmax over the entries whose mask is true; masked entries get exactly 0.
@@ -137,18 +140,19 @@ impl SpeedSupport {
     /// How much of the calibration applies at `speed`: 1 inside the full range, 0 outside the
     /// fit rows' range, linear between.
     pub fn strength(&self, speed: f64) -> f64 {
+        // Across a fade of `width`, `inside` from its outer end: 0 there, 1 at the full range
+        // (no fade: 0 at once).
+        let ramp = |inside: f64, width: f64| {
+            if width > 0.0 {
+                (inside / width).max(0.0)
+            } else {
+                0.0
+            }
+        };
         if speed < self.full_from {
-            if speed <= self.min {
-                0.0
-            } else {
-                (speed - self.min) / (self.full_from - self.min)
-            }
+            ramp(speed - self.min, self.full_from - self.min)
         } else if speed > self.full_to {
-            if speed >= self.max {
-                0.0
-            } else {
-                (self.max - speed) / (self.max - self.full_to)
-            }
+            ramp(self.max - speed, self.max - self.full_to)
         } else {
             1.0
         }
@@ -276,7 +280,11 @@ impl SimpCalibration {
     /// Calibrated area weights of one raw output: the calibrated logits where the correction
     /// applies in full, the raw ones where it does not, interpolated between.
     pub fn weights(&self, raw: &RawSimp, mask: &[bool; N_AREAS]) -> [f64; N_AREAS] {
-        let lambda = self.strength(&raw.features);
+        self.weights_at(raw, mask, self.strength(&raw.features))
+    }
+
+    /// [`SimpCalibration::weights`] with the correction applied at strength `lambda`.
+    fn weights_at(&self, raw: &RawSimp, mask: &[bool; N_AREAS], lambda: f64) -> [f64; N_AREAS] {
         // The linear term in the standardised features (empty vectors: none).
         let mut linear = [0.0; N_AREAS];
         for (((w, m), sd), &x) in self
@@ -319,12 +327,17 @@ impl SimpCalibration {
 
     /// Applies the calibration to one raw output, reusing its GMMs.
     pub fn apply(&self, raw: RawSimp, mask: &[bool; N_AREAS]) -> SimpOutput {
-        let weights = self.weights(&raw, mask);
+        let strength = self.strength(&raw.features);
+        let weights = self.weights_at(&raw, mask, strength);
         let mut gmms = raw.gmms;
         for (a, g) in gmms.iter_mut().enumerate() {
             self.calibrate_gmm(a, g);
         }
-        SimpOutput { weights, gmms }
+        SimpOutput {
+            weights,
+            gmms,
+            calibration_strength: (!self.is_identity()).then_some(strength),
+        }
     }
 }
 

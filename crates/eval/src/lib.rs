@@ -702,25 +702,21 @@ fn simp_phase(
         .collect();
     let simp_uncalibrated = simp_metrics(simp_rows, &uncalibrated, None, &opts.sampler);
     drop(uncalibrated);
-    // How much of each frame's calibration applied: (in part, not at all).
-    let mut beyond = (0, 0);
-    let mut any_calibration = false;
     let simp_out: Vec<SimpOutput> = raw
         .into_iter()
         .zip(simp_rows)
         .zip(&calibration.row_fold)
-        .map(|((raw, r), &fold)| {
-            let cal = calibration.of(fold);
-            if !cal.is_identity() {
-                any_calibration = true;
-                let strength = cal.strength(&raw.features);
-                beyond.0 += (strength < 1.0) as u64;
-                beyond.1 += (strength == 0.0) as u64;
-            }
-            cal.apply(raw, &r.mask)
-        })
+        .map(|((raw, r), &fold)| calibration.of(fold).apply(raw, &r.mask))
         .collect();
-    let beyond_calibration = any_calibration.then_some(beyond);
+    // Frames whose calibration applied in part, and not at all.
+    let strengths: Vec<f64> = simp_out
+        .iter()
+        .filter_map(|o| o.calibration_strength)
+        .collect();
+    let beyond_calibration = (!strengths.is_empty()).then(|| {
+        let count = |f: fn(f64) -> bool| strengths.iter().filter(|&&s| f(s)).count() as u64;
+        (count(|s| s < 1.0), count(|s| s == 0.0))
+    });
     let out_of_distribution = models
         .manifest
         .training_ranges
