@@ -255,28 +255,31 @@ fn decoders_with_real_rows_are_evaluated_on_windows_they_never_saw() {
         "calibrate",
     );
 
+    let train_with = |share: &str, out: &std::path::Path| {
+        train(&[
+            "--data".as_ref(),
+            prep_sim.as_os_str(),
+            "--init-from".as_ref(),
+            start.as_os_str(),
+            "--decoders-only".as_ref(),
+            "--real-data".as_ref(),
+            prep_real.as_os_str(),
+            "--folds".as_ref(),
+            folds.as_os_str(),
+            "--real-share".as_ref(),
+            share.as_ref(),
+            "--real-lateral-weight".as_ref(),
+            "0.5".as_ref(),
+            "--max-steps".as_ref(),
+            "3".as_ref(),
+            "--cvae-epochs".as_ref(),
+            "1".as_ref(),
+            "--out".as_ref(),
+            out.as_os_str(),
+        ])
+    };
     let out = dir.path().join("models");
-    train(&[
-        "--data".as_ref(),
-        prep_sim.as_os_str(),
-        "--init-from".as_ref(),
-        start.as_os_str(),
-        "--decoders-only".as_ref(),
-        "--real-data".as_ref(),
-        prep_real.as_os_str(),
-        "--folds".as_ref(),
-        folds.as_os_str(),
-        "--real-share".as_ref(),
-        "0.2,keep=0.1".as_ref(),
-        "--real-lateral-weight".as_ref(),
-        "0.5".as_ref(),
-        "--max-steps".as_ref(),
-        "3".as_ref(),
-        "--cvae-epochs".as_ref(),
-        "1".as_ref(),
-        "--out".as_ref(),
-        out.as_os_str(),
-    ]);
+    train_with("0.2,keep=0.1", &out);
     assert_eq!(models_check::check_golden(&out), 10);
     let manifest: serde_json::Value =
         serde_json::from_slice(&std::fs::read(out.join("manifest.json")).unwrap()).unwrap();
@@ -397,6 +400,45 @@ fn decoders_with_real_rows_are_evaluated_on_windows_they_never_saw() {
         .count() as u64;
     assert_eq!(keeps(&r_fb), fb_keeps);
     assert!(keeps(&r) > fb_keeps);
+
+    // Each decoder draws from its own random stream: keep without real rows (share 0 is
+    // none) leaves every other decoder, served and per fold, byte-identical.
+    let out2 = dir.path().join("models-keep0");
+    train_with("0.2,keep=0", &out2);
+    let m2: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out2.join("manifest.json")).unwrap()).unwrap();
+    assert_eq!(
+        m2["training"]["models"]["keep"]["real_rows"].as_u64(),
+        Some(0)
+    );
+    assert_eq!(
+        m2["decoder_folds"]["folds"][0]["models"]["keep"]["real_rows"].as_u64(),
+        Some(0)
+    );
+    let bytes = |dir: &std::path::Path, file: &str| std::fs::read(dir.join(file)).unwrap();
+    for prefix in ["", "folds/0/", "folds/1/"] {
+        for model in [
+            "yield",
+            "pass",
+            "pass_notime",
+            "yield_given_t",
+            "pass_given_t",
+        ] {
+            let file = format!("{prefix}{model}_decoder.onnx");
+            assert!(bytes(&out, &file) == bytes(&out2, &file), "{file} changed");
+        }
+        let keep = format!("{prefix}keep_decoder.onnx");
+        if prefix.is_empty() {
+            for model in ["yield_paper", "pass_paper", "keep_paper"] {
+                let file = format!("{model}_decoder.onnx");
+                assert!(bytes(&out, &file) == bytes(&out2, &file), "{file} changed");
+            }
+        }
+        assert!(
+            bytes(&out, &keep) != bytes(&out2, &keep),
+            "{keep} did not change"
+        );
+    }
 }
 
 /// SIMP's area weights, against hand-computed values: fit-row counts [10, 0, 0, 10, 80].

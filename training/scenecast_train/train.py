@@ -334,14 +334,27 @@ def with_real_rows(tr, fi, real, share):
     return joined, np.concatenate([fi, np.tile(np.arange(n, n + len(real["action"])), repeats)])
 
 
-def train_cvae(root, name, layout, args, rng):
+def own_streams(seed, *key):
+    """Seeds torch's global generator and returns a numpy generator for one model alone, from
+    the seed and the model's key: each decoder is then a function of its own rows and options,
+    so that changing one model (its --real-share, say) leaves every other one byte-identical
+    instead of moving them all by a reshuffle of a shared stream."""
+    digest = int.from_bytes(hashlib.sha256(repr((seed,) + key).encode()).digest()[:8], "little")
+    torch.manual_seed(digest)
+    return np.random.default_rng(digest)
+
+
+def train_cvae(root, name, layout, args):
+    rng = own_streams(args.seed, name, layout, args.hold_out)
     tr, te = data.cvae(root, name, "train", layout), data.cvae(root, name, "test", layout)
     fit_rows, val_rows = data.by_event_split(tr["event"], 0.1, args.seed)
     # Normalised by the simulated fit rows alone: real rows, when they join, are a repeated few.
     c_mean, c_std = stats(tr["cond"][fit_rows])
     a_mean, a_std = stats(tr["action"][fit_rows])
     fi, vi = np.flatnonzero(fit_rows), np.flatnonzero(val_rows)
-    real, share = real_rows(args, name, layout), share_of(args.real_share, name)
+    # A share of 0 means no real rows at all (rather than each of them once).
+    share = share_of(args.real_share, name)
+    real = real_rows(args, name, layout) if share > 0 else None
     tr, fi = with_real_rows(tr, fi, real, share)
     C, Act = t((tr["cond"] - c_mean) / c_std), t((tr["action"] - a_mean) / a_std)
     model = Cvae(C.shape[1], latent=LATENT)
@@ -421,7 +434,7 @@ def train_cvae(root, name, layout, args, rng):
                     "normalisation": norm_record(names, c_mean, c_std)}, te
 
 
-def train_decoders(sets, args, summary, rng, prefix):
+def train_decoders(sets, args, summary, prefix):
     """Trains and exports the decoders of `sets` ((kind, model name) pairs) into
     `args.out/prefix`; returns their manifest specs by kind, golden pairs and training records
     (keyed as the manifest's `golden` and `training.models` are). The paper-state decoders
@@ -432,7 +445,7 @@ def train_decoders(sets, args, summary, rng, prefix):
     for kind, name in sets:
         layout = "paper" if kind == "paper" else "lateral"
         opts = {"given_t": exact, "paper": sim_only}.get(kind, args)
-        dec, info, te = train_cvae(args.data, name, layout, opts, rng)
+        dec, info, te = train_cvae(args.data, name, layout, opts)
         names = summary["condition_names" if layout == "lateral" else "paper_condition_names"][name]
         key = name if kind == "lateral" else f"{name}_{kind}"
         file = os.path.join(prefix, f"{key}_decoder.onnx") if prefix else f"{key}_decoder.onnx"
@@ -447,7 +460,7 @@ def train_decoders(sets, args, summary, rng, prefix):
     return out
 
 
-def train_decoder_folds(sets, args, summary, rng):
+def train_decoder_folds(sets, args, summary):
     """With --real-data and --folds (no --hold-out): besides the served decoders (every fold's
     real rows), one set per fold trained without that fold's windows, in `folds/<k>/`, so that
     `scenecast eval` can roll out every real window with decoders that never saw it. Returns
@@ -459,7 +472,7 @@ def train_decoder_folds(sets, args, summary, rng):
         log(f"[decoder folds] fold {k} of {len(folds)}: trained without {len(sources)} windows")
         os.makedirs(os.path.join(args.out, "folds", str(k)), exist_ok=True)
         held = argparse.Namespace(**{**vars(args), "hold_out": k})
-        trained = train_decoders([s for s in sets if s[0] != "paper"], held, summary, rng, f"folds/{k}")
+        trained = train_decoders([s for s in sets if s[0] != "paper"], held, summary, f"folds/{k}")
         out.append({"sources": sources, "decoders": trained["specs"]["lateral"],
                     "given_t_decoders": trained["specs"]["given_t"],
                     "models": {key: {"real_rows": v["real_rows"], "held_out": v["held_out"]}
@@ -535,8 +548,9 @@ def main():
                          "--hold-out K only the set without fold K")
     ap.add_argument("--real-share", type=real_shares, default={"default": REAL_SHARE}, metavar="S[,MODEL=S]",
                     help="with --real-data: the real rows are repeated to about this share of each decoder's fit "
-                         "rows; MODEL=S sets one model's share (yield, pass, keep, pass_notime; the given-T "
-                         "decoders follow their model)")
+                         "rows (0: none); MODEL=S sets one model's share (yield, pass, keep, pass_notime; the "
+                         "given-T decoders follow their model). Each decoder draws from its own random "
+                         "stream, so one model's share leaves the others byte-identical")
     ap.add_argument("--real-lateral-weight", type=float, default=0.0, metavar="W",
                     help="with --real-data: the weight of the real rows' lateral action errors (0, the default: the "
                          "real rows teach speeds only, the lateral motion comes from the simulation; 1: as much as "
@@ -600,14 +614,14 @@ def main():
         decoders, paper_decoders, given_t_decoders, copied = finetune.copy_decoders(args.init_from, args.out)
         gold.update(copied["golden"])
         training.update(copied["training"])
-    trained = train_decoders(sets, args, summary, rng, "")
+    trained = train_decoders(sets, args, summary, "")
     for kind, specs in [("lateral", decoders), ("paper", paper_decoders), ("given_t", given_t_decoders)]:
         specs.update(trained["specs"][kind])
     gold.update(trained["golden"])
     training.update(trained["training"])
     decoder_folds = None
     if args.real_data and args.folds is not None and args.hold_out is None:
-        decoder_folds = train_decoder_folds(sets, args, summary, rng)
+        decoder_folds = train_decoder_folds(sets, args, summary)
     for name, g in gold.items():
         with open(os.path.join(args.out, "golden", f"{name}.json"), "w") as f:
             json.dump(g, f)
