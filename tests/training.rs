@@ -56,6 +56,19 @@ fn train(args: &[&std::ffi::OsStr]) {
     );
 }
 
+/// Trains the decoders briefly (3 steps, 1 epoch each) into `out`, with `args` before.
+fn train_decoders_briefly(args: &[&std::ffi::OsStr], out: &std::path::Path) {
+    let brief: [&std::ffi::OsStr; 6] = [
+        "--max-steps".as_ref(),
+        "3".as_ref(),
+        "--cvae-epochs".as_ref(),
+        "1".as_ref(),
+        "--out".as_ref(),
+        out.as_os_str(),
+    ];
+    train(&[args, &brief].concat());
+}
+
 #[test]
 fn fine_tuning_starts_from_the_bundled_simp_and_keeps_its_decoders() {
     let dir = tempfile::tempdir().unwrap();
@@ -173,19 +186,16 @@ fn decoders_only_keeps_the_bundled_simp_and_its_calibration() {
     scenecast::data::prepare::prepare(&[csv], None, &prep, &Default::default()).unwrap();
     let bundled = std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/models"));
     let out = dir.path().join("models");
-    train(&[
-        "--data".as_ref(),
-        prep.as_os_str(),
-        "--init-from".as_ref(),
-        bundled.as_os_str(),
-        "--decoders-only".as_ref(),
-        "--max-steps".as_ref(),
-        "3".as_ref(),
-        "--cvae-epochs".as_ref(),
-        "1".as_ref(),
-        "--out".as_ref(),
-        out.as_os_str(),
-    ]);
+    train_decoders_briefly(
+        &[
+            "--data".as_ref(),
+            prep.as_os_str(),
+            "--init-from".as_ref(),
+            bundled.as_os_str(),
+            "--decoders-only".as_ref(),
+        ],
+        &out,
+    );
     assert_eq!(models_check::check_golden(&out), 10);
     let read = |p: std::path::PathBuf| std::fs::read(p).unwrap();
     assert_eq!(read(bundled.join("simp.onnx")), read(out.join("simp.onnx")));
@@ -256,7 +266,7 @@ fn decoders_with_real_rows_are_evaluated_on_windows_they_never_saw() {
     );
 
     let train_with = |share: &str, out: &std::path::Path| {
-        train(&[
+        let args: [&std::ffi::OsStr; 13] = [
             "--data".as_ref(),
             prep_sim.as_os_str(),
             "--init-from".as_ref(),
@@ -270,13 +280,8 @@ fn decoders_with_real_rows_are_evaluated_on_windows_they_never_saw() {
             share.as_ref(),
             "--real-lateral-weight".as_ref(),
             "0.5".as_ref(),
-            "--max-steps".as_ref(),
-            "3".as_ref(),
-            "--cvae-epochs".as_ref(),
-            "1".as_ref(),
-            "--out".as_ref(),
-            out.as_os_str(),
-        ])
+        ];
+        train_decoders_briefly(&args, out)
     };
     let out = dir.path().join("models");
     train_with("0.2,keep=0.1", &out);
