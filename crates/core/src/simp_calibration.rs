@@ -277,14 +277,9 @@ impl SimpCalibration {
             .map_or(1.0, |s| s.strength(features[EGO_SPEED] as f64))
     }
 
-    /// Calibrated area weights of one raw output: the calibrated logits where the correction
-    /// applies in full, the raw ones where it does not, interpolated between.
-    pub fn weights(&self, raw: &RawSimp, mask: &[bool; N_AREAS]) -> [f64; N_AREAS] {
-        self.weights_at(raw, mask, self.strength(&raw.features))
-    }
-
-    /// [`SimpCalibration::weights`] with the correction applied at strength `lambda`.
-    fn weights_at(&self, raw: &RawSimp, mask: &[bool; N_AREAS], lambda: f64) -> [f64; N_AREAS] {
+    /// Calibrated area weights of one raw output with the correction at strength `lambda`:
+    /// the calibrated logits at 1, the raw ones at 0, interpolated between.
+    fn weights(&self, raw: &RawSimp, mask: &[bool; N_AREAS], lambda: f64) -> [f64; N_AREAS] {
         // The linear term in the standardised features (empty vectors: none).
         let mut linear = [0.0; N_AREAS];
         for (((w, m), sd), &x) in self
@@ -328,7 +323,7 @@ impl SimpCalibration {
     /// Applies the calibration to one raw output, reusing its GMMs.
     pub fn apply(&self, raw: RawSimp, mask: &[bool; N_AREAS]) -> SimpOutput {
         let strength = self.strength(&raw.features);
-        let weights = self.weights_at(&raw, mask, strength);
+        let weights = self.weights(&raw, mask, strength);
         let mut gmms = raw.gmms;
         for (a, g) in gmms.iter_mut().enumerate() {
             self.calibrate_gmm(a, g);
@@ -722,7 +717,7 @@ mod tests {
             rows.push(row(logits, if i % 4 == 0 { 0 } else { 4 }, 2.0, 2.0));
         }
         let cal = fit(&rows.iter().collect::<Vec<_>>(), false);
-        let w = cal.weights(&rows[0].raw, &[true; N_AREAS]);
+        let w = cal.apply(rows[0].raw.clone(), &[true; N_AREAS]).weights;
         assert!((w[0] - 0.25).abs() < 0.01, "{w:?}");
         assert!((w[4] - 0.75).abs() < 0.01, "{w:?}");
     }
@@ -744,10 +739,10 @@ mod tests {
         let refs: Vec<&FitRow> = rows.iter().collect();
         let plain = fit(&refs, false);
         let lin = fit(&refs, true);
-        let w_plain = plain.weights(&rows[0].raw, &rows[0].mask)[0];
+        let w_plain = plain.apply(rows[0].raw.clone(), &rows[0].mask).weights[0];
         let (w_on, w_off) = (
-            lin.weights(&rows[0].raw, &rows[0].mask)[0],
-            lin.weights(&rows[1].raw, &rows[1].mask)[0],
+            lin.apply(rows[0].raw.clone(), &rows[0].mask).weights[0],
+            lin.apply(rows[1].raw.clone(), &rows[1].mask).weights[0],
         );
         assert!((w_plain - 0.5).abs() < 0.02, "{w_plain}");
         assert!(w_on > 0.9 && w_off < 0.1, "{w_on} {w_off}");

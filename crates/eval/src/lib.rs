@@ -708,15 +708,14 @@ fn simp_phase(
         .zip(&calibration.row_fold)
         .map(|((raw, r), &fold)| calibration.of(fold).apply(raw, &r.mask))
         .collect();
-    // Frames whose calibration applied in part, and not at all.
-    let strengths: Vec<f64> = simp_out
-        .iter()
-        .filter_map(|o| o.calibration_strength)
-        .collect();
-    let beyond_calibration = (!strengths.is_empty()).then(|| {
-        let count = |f: fn(f64) -> bool| strengths.iter().filter(|&&s| f(s)).count() as u64;
-        (count(|s| s < 1.0), count(|s| s == 0.0))
-    });
+    // Frames whose calibration applied in part, and not at all (none without a calibration).
+    let beyond_calibration = simp_out.iter().filter_map(|o| o.calibration_strength).fold(
+        None,
+        |n: Option<(u64, u64)>, s| {
+            let (part, none) = n.unwrap_or_default();
+            Some((part + (s < 1.0) as u64, none + (s == 0.0) as u64))
+        },
+    );
     let out_of_distribution = models
         .manifest
         .training_ranges
