@@ -106,43 +106,77 @@ type Sample = (f64, f64, f64, f64, f64);
 
 /// Reads recording `prefix` into its carriageways (only those with vehicles).
 pub fn read(prefix: &Path) -> Result<Vec<Carriageway>> {
-    let rec = Table::read(&file(prefix, "recordingMeta"))?;
-    if rec.rows.is_empty() {
-        return Err(bad(&rec.path, 2, "-", "no recording row".into()));
-    }
-    let frame_rate = rec.num(0, rec.col("frameRate")?)?;
-    if frame_rate <= 0.0 {
-        return Err(bad(&rec.path, 2, "frameRate", "must be positive".into()));
-    }
-    let markings = |name: &str| -> Result<Vec<f64>> {
-        let c = rec.col(name)?;
-        let m: Vec<f64> = rec.rows[0][c]
-            .split(';')
-            .map(|s| s.trim().parse::<f64>())
-            .collect::<std::result::Result<_, _>>()
-            .map_err(|e| bad(&rec.path, 2, name, e.to_string()))?;
-        if m.len() < 2 || m.windows(2).any(|w| w[1] <= w[0]) {
-            return Err(bad(
-                &rec.path,
-                2,
-                name,
-                "needs at least two increasing marking positions".into(),
-            ));
-        }
-        Ok(m)
-    };
-    let (upper, lower) = (
-        markings("upperLaneMarkings")?,
-        markings("lowerLaneMarkings")?,
-    );
+    let rec = Recording::read(prefix)?;
+    let vehicles = read_vehicles(prefix)?;
+    let samples = read_samples(prefix, &rec, &vehicles)?;
+    Ok([1u8, 2]
+        .into_iter()
+        .filter_map(|dir| carriageway(dir, &rec, &vehicles, &samples))
+        .collect())
+}
 
+/// `XX_recordingMeta.csv`: the frame rate and both carriageways' markings in image axes.
+struct Recording {
+    frame_rate: f64,
+    upper: Vec<f64>,
+    lower: Vec<f64>,
+}
+
+impl Recording {
+    fn read(prefix: &Path) -> Result<Recording> {
+        let rec = Table::read(&file(prefix, "recordingMeta"))?;
+        if rec.rows.is_empty() {
+            return Err(bad(&rec.path, 2, "-", "no recording row".into()));
+        }
+        let frame_rate = rec.num(0, rec.col("frameRate")?)?;
+        if frame_rate <= 0.0 {
+            return Err(bad(&rec.path, 2, "frameRate", "must be positive".into()));
+        }
+        let markings = |name: &str| -> Result<Vec<f64>> {
+            let c = rec.col(name)?;
+            let m: Vec<f64> = rec.rows[0][c]
+                .split(';')
+                .map(|s| s.trim().parse::<f64>())
+                .collect::<std::result::Result<_, _>>()
+                .map_err(|e| bad(&rec.path, 2, name, e.to_string()))?;
+            if m.len() < 2 || m.windows(2).any(|w| w[1] <= w[0]) {
+                return Err(bad(
+                    &rec.path,
+                    2,
+                    name,
+                    "needs at least two increasing marking positions".into(),
+                ));
+            }
+            Ok(m)
+        };
+        Ok(Recording {
+            frame_rate,
+            upper: markings("upperLaneMarkings")?,
+            lower: markings("lowerLaneMarkings")?,
+        })
+    }
+
+    /// Direction `dir`'s markings in our frame: from its left (median) edge, at 0.
+    fn markings_m(&self, dir: u8) -> Vec<f64> {
+        match dir {
+            2 => self.lower.iter().map(|m| m - self.lower[0]).collect(),
+            _ => {
+                let outer = self.upper[self.upper.len() - 1];
+                self.upper.iter().rev().map(|m| outer - m).collect()
+            }
+        }
+    }
+}
+
+/// `XX_tracksMeta.csv`: each vehicle's (driving direction, NGSIM class).
+fn read_vehicles(prefix: &Path) -> Result<BTreeMap<u64, (u8, u8)>> {
     let meta = Table::read(&file(prefix, "tracksMeta"))?;
     let (mid, mdir, mclass) = (
         meta.col("id")?,
         meta.col("drivingDirection")?,
         meta.col("class")?,
     );
-    let mut vehicles: BTreeMap<u64, (u8, u8)> = BTreeMap::new();
+    let mut vehicles = BTreeMap::new();
     for r in 0..meta.rows.len() {
         let id = meta.num(r, mid)? as u64;
         let dir = meta.num(r, mdir)? as u8;
@@ -161,7 +195,18 @@ pub fn read(prefix: &Path) -> Result<Vec<Carriageway>> {
         };
         vehicles.insert(id, (dir, class));
     }
+    Ok(vehicles)
+}
 
+/// Each vehicle's samples in our frame, sorted by time, with its (length, width).
+type Samples = BTreeMap<u64, (Vec<Sample>, f64, f64)>;
+
+/// `XX_tracks.csv` in our frame: every row once, then turned into its direction's axes.
+fn read_samples(
+    prefix: &Path,
+    rec: &Recording,
+    vehicles: &BTreeMap<u64, (u8, u8)>,
+) -> Result<Samples> {
     let tr = Table::read(&file(prefix, "tracks"))?;
     let c = |n: &str| tr.col(n);
     let (cf, cid, cx, cy, cw, ch, cvx, cax) = (
@@ -186,7 +231,7 @@ pub fn read(prefix: &Path) -> Result<Vec<Carriageway>> {
                 format!("vehicle {id} not in tracksMeta"),
             )
         })?;
-        let t = (tr.num(r, cf)? - 1.0) / frame_rate;
+        let t = (tr.num(r, cf)? - 1.0) / rec.frame_rate;
         let (x, y, w, h) = (
             tr.num(r, cx)?,
             tr.num(r, cy)?,
@@ -201,70 +246,67 @@ pub fn read(prefix: &Path) -> Result<Vec<Carriageway>> {
         .iter()
         .map(|p| p.3 + p.5)
         .fold(f64::NEG_INFINITY, f64::max);
-    let mut samples: BTreeMap<u64, (Vec<Sample>, f64, f64)> = BTreeMap::new();
+    let (upper_outer, lower_inner) = (rec.upper[rec.upper.len() - 1], rec.lower[0]);
+    let mut samples = Samples::new();
     for (id, dir, t, x, y, w, h, vx, ax) in parsed {
         let centre = y + h / 2.0;
         let s = match dir {
-            2 => (t, x + w, centre - lower[0], vx, ax),
-            _ => (t, x_end - x, upper[upper.len() - 1] - centre, -vx, -ax),
+            2 => (t, x + w, centre - lower_inner, vx, ax),
+            _ => (t, x_end - x, upper_outer - centre, -vx, -ax),
         };
         samples.entry(id).or_insert((Vec::new(), w, h)).0.push(s);
     }
     for (rows, _, _) in samples.values_mut() {
         rows.sort_by(|a, b| a.0.total_cmp(&b.0));
     }
+    Ok(samples)
+}
 
-    let mut out = Vec::new();
-    for dir in [1u8, 2] {
-        let markings_m: Vec<f64> = match dir {
-            2 => lower.iter().map(|m| m - lower[0]).collect(),
-            _ => upper
-                .iter()
-                .rev()
-                .map(|m| upper[upper.len() - 1] - m)
-                .collect(),
-        };
-        let lane_of = |lat: f64| -> i64 {
-            let inner = &markings_m[1..markings_m.len() - 1];
-            1 + inner.iter().filter(|&&m| lat > m).count() as i64
-        };
-        let mut tracks = Vec::new();
-        for (&id, (rows, length, width)) in &samples {
-            let (d, class) = vehicles[&id];
-            if d != dir {
-                continue;
-            }
-            let resampled: Vec<Record> = resample(rows)
-                .into_iter()
-                .map(|(frame, s)| Record {
-                    vehicle: id,
-                    frame,
-                    x: s.2,
-                    y: s.1,
-                    length: *length,
-                    width: *width,
-                    class,
-                    speed: s.3,
-                    acceleration: s.4,
-                    lane: lane_of(s.2),
-                })
-                .collect();
-            if !resampled.is_empty() {
-                tracks.push(Track {
-                    vehicle: id,
-                    rows: resampled,
-                });
-            }
+/// Direction `dir` as NGSIM tracks at 10 Hz, or `None` if no vehicle drives it.
+fn carriageway(
+    dir: u8,
+    rec: &Recording,
+    vehicles: &BTreeMap<u64, (u8, u8)>,
+    samples: &Samples,
+) -> Option<Carriageway> {
+    let markings_m = rec.markings_m(dir);
+    let lane_of = |lat: f64| -> i64 {
+        let inner = &markings_m[1..markings_m.len() - 1];
+        1 + inner.iter().filter(|&&m| lat > m).count() as i64
+    };
+    let mut tracks = Vec::new();
+    for (&id, (rows, length, width)) in samples {
+        let (d, class) = vehicles[&id];
+        if d != dir {
+            continue;
         }
-        if !tracks.is_empty() {
-            out.push(Carriageway {
-                direction: dir,
-                markings_m,
-                tracks,
+        let resampled: Vec<Record> = resample(rows)
+            .into_iter()
+            .map(|(frame, s)| Record {
+                vehicle: id,
+                frame,
+                x: s.2,
+                y: s.1,
+                length: *length,
+                width: *width,
+                class,
+                speed: s.3,
+                acceleration: s.4,
+                lane: lane_of(s.2),
+            })
+            .collect();
+        if !resampled.is_empty() {
+            tracks.push(Track {
+                vehicle: id,
+                rows: resampled,
             });
         }
     }
-    Ok(out)
+    (!tracks.is_empty()).then_some(Carriageway {
+        direction: dir,
+        markings_m,
+        tracks,
+    })
 }
 
 /// Linear interpolation of a sorted track at every 0.1 s step inside its time span: (NGSIM

@@ -81,107 +81,124 @@ pub fn parse(text: &str, name: &str) -> Result<Vec<Track>> {
         .enumerate()
         .filter(|(_, l)| !l.trim().is_empty())
         .peekable();
-    let err = |line: usize, column: &str, reason: String| Error::Data {
-        path: name.to_string(),
-        line,
-        column: column.to_string(),
-        reason,
-    };
     let first = lines
         .peek()
         .map(|(_, l)| *l)
-        .ok_or_else(|| err(1, "-", "file is empty".into()))?;
+        .ok_or_else(|| data_error(name, 1, "-", "file is empty".into()))?;
     let is_csv = first.contains(',');
     let has_header = first.chars().any(|c| c.is_ascii_alphabetic());
-    // Column positions of the used fields.
-    let positions: Vec<usize> = if has_header {
-        let header: Vec<String> = split(first, is_csv)
-            .map(|h| h.trim().trim_start_matches('\u{feff}').to_ascii_lowercase())
-            .collect();
-        let pos = USED
-            .iter()
-            .map(|&c| {
-                header
-                    .iter()
-                    .position(|h| COLUMNS[c].contains(&h.as_str()))
-                    .ok_or_else(|| {
-                        err(
-                            1,
-                            COLUMNS[c][0],
-                            format!("header has no `{}` column", COLUMNS[c][0]),
-                        )
-                    })
-            })
-            .collect::<Result<Vec<_>>>()?;
+    let positions = if has_header {
+        let pos = header_positions(first, is_csv, name)?;
         lines.next();
         pos
     } else {
         USED.to_vec()
     };
-    let need = positions.iter().max().copied().unwrap_or(0) + 1;
     let mut by_vehicle: BTreeMap<u64, Vec<Record>> = BTreeMap::new();
     for (i, line) in lines {
-        let lineno = i + 1;
-        let fields: Vec<&str> = split(line, is_csv).collect();
-        if fields.len() < need {
-            return Err(err(
-                lineno,
-                "-",
-                format!("{} fields, expected at least {need}", fields.len()),
-            ));
-        }
-        let num = |k: usize| -> Result<f64> {
-            let c = USED[k];
-            let raw = fields[positions[k]].trim();
-            let v: f64 = raw
-                .parse()
-                .map_err(|_| err(lineno, COLUMNS[c][0], format!("`{raw}` is not a number")))?;
-            if !v.is_finite() {
-                return Err(err(lineno, COLUMNS[c][0], format!("`{raw}` is not finite")));
-            }
-            Ok(v)
-        };
-        let int = |k: usize| -> Result<i64> {
-            let v = num(k)?;
-            if v.fract() != 0.0 {
-                return Err(err(
-                    lineno,
-                    COLUMNS[USED[k]][0],
-                    format!("`{v}` is not an integer"),
-                ));
-            }
-            Ok(v as i64)
-        };
-        let vehicle = int(0)?;
-        if vehicle < 0 {
-            return Err(err(lineno, "vehicle_id", "negative id".into()));
-        }
-        let rec = Record {
-            vehicle: vehicle as u64,
-            frame: int(1)?,
-            x: num(2)? * FT,
-            y: num(3)? * FT,
-            length: num(4)? * FT,
-            width: num(5)? * FT,
-            class: int(6)?.clamp(0, 255) as u8,
-            speed: num(7)? * FT,
-            acceleration: num(8)? * FT,
-            lane: int(9)?,
-        };
-        if rec.length <= 0.0 || rec.width <= 0.0 {
-            return Err(err(
-                lineno,
-                "v_length",
-                "vehicle size must be positive".into(),
-            ));
-        }
+        let rec = parse_record(line, i + 1, is_csv, &positions, name)?;
         by_vehicle.entry(rec.vehicle).or_default().push(rec);
     }
+    into_tracks(by_vehicle, name)
+}
+
+/// A parse error at `line` (1-based; 0 for the whole file) of file `name`.
+fn data_error(name: &str, line: usize, column: &str, reason: String) -> Error {
+    Error::Data {
+        path: name.to_string(),
+        line,
+        column: column.to_string(),
+        reason,
+    }
+}
+
+/// The column position of each used field, from the header line.
+fn header_positions(first: &str, is_csv: bool, name: &str) -> Result<Vec<usize>> {
+    let header: Vec<String> = split(first, is_csv)
+        .map(|h| h.trim().trim_start_matches('\u{feff}').to_ascii_lowercase())
+        .collect();
+    USED.iter()
+        .map(|&c| {
+            header
+                .iter()
+                .position(|h| COLUMNS[c].contains(&h.as_str()))
+                .ok_or_else(|| {
+                    data_error(
+                        name,
+                        1,
+                        COLUMNS[c][0],
+                        format!("header has no `{}` column", COLUMNS[c][0]),
+                    )
+                })
+        })
+        .collect()
+}
+
+/// One data line (line number `lineno`) as a record in metres.
+fn parse_record(
+    line: &str,
+    lineno: usize,
+    is_csv: bool,
+    positions: &[usize],
+    name: &str,
+) -> Result<Record> {
+    let err = |column: &str, reason: String| data_error(name, lineno, column, reason);
+    let need = positions.iter().max().copied().unwrap_or(0) + 1;
+    let fields: Vec<&str> = split(line, is_csv).collect();
+    if fields.len() < need {
+        return Err(err(
+            "-",
+            format!("{} fields, expected at least {need}", fields.len()),
+        ));
+    }
+    let num = |k: usize| -> Result<f64> {
+        let c = USED[k];
+        let raw = fields[positions[k]].trim();
+        let v: f64 = raw
+            .parse()
+            .map_err(|_| err(COLUMNS[c][0], format!("`{raw}` is not a number")))?;
+        if !v.is_finite() {
+            return Err(err(COLUMNS[c][0], format!("`{raw}` is not finite")));
+        }
+        Ok(v)
+    };
+    let int = |k: usize| -> Result<i64> {
+        let v = num(k)?;
+        if v.fract() != 0.0 {
+            return Err(err(COLUMNS[USED[k]][0], format!("`{v}` is not an integer")));
+        }
+        Ok(v as i64)
+    };
+    let vehicle = int(0)?;
+    if vehicle < 0 {
+        return Err(err("vehicle_id", "negative id".into()));
+    }
+    let rec = Record {
+        vehicle: vehicle as u64,
+        frame: int(1)?,
+        x: num(2)? * FT,
+        y: num(3)? * FT,
+        length: num(4)? * FT,
+        width: num(5)? * FT,
+        class: int(6)?.clamp(0, 255) as u8,
+        speed: num(7)? * FT,
+        acceleration: num(8)? * FT,
+        lane: int(9)?,
+    };
+    if rec.length <= 0.0 || rec.width <= 0.0 {
+        return Err(err("v_length", "vehicle size must be positive".into()));
+    }
+    Ok(rec)
+}
+
+/// Each vehicle's records sorted by frame; a frame given twice is an error.
+fn into_tracks(by_vehicle: BTreeMap<u64, Vec<Record>>, name: &str) -> Result<Vec<Track>> {
     let mut tracks = Vec::with_capacity(by_vehicle.len());
     for (vehicle, mut rows) in by_vehicle {
         rows.sort_by_key(|r| r.frame);
         if let Some(w) = rows.windows(2).find(|w| w[0].frame == w[1].frame) {
-            return Err(err(
+            return Err(data_error(
+                name,
                 0,
                 "frame_id",
                 format!("vehicle {vehicle} has frame {} twice", w[0].frame),

@@ -55,6 +55,20 @@ impl Folds {
     fn fold_of(&self, stem: &str) -> Option<usize> {
         self.folds.iter().position(|f| f.iter().any(|s| s == stem))
     }
+
+    /// The fold of every row's source; a source in no fold is an error.
+    fn of_rows(&self, rows: &[SimpRow]) -> Result<Vec<usize>> {
+        rows.iter()
+            .map(|r| {
+                self.fold_of(&r.source).ok_or_else(|| Error::Data {
+                    path: r.source.clone(),
+                    line: 0,
+                    column: "-".into(),
+                    reason: "source is in no fold of the folds file".into(),
+                })
+            })
+            .collect()
+    }
 }
 
 /// What a calibration run measured, on the held-out folds.
@@ -81,17 +95,7 @@ pub fn calibrate(
     let LabelledData {
         summary, simp_rows, ..
     } = label_prepared(prepared, SplitFilter::All, None)?;
-    let row_fold: Vec<usize> = simp_rows
-        .iter()
-        .map(|r| {
-            folds.fold_of(&r.source).ok_or_else(|| Error::Data {
-                path: r.source.clone(),
-                line: 0,
-                column: "-".into(),
-                reason: "source is in no fold of the folds file".into(),
-            })
-        })
-        .collect::<Result<_>>()?;
+    let row_fold = folds.of_rows(&simp_rows)?;
     let feats: Vec<_> = simp_rows.iter().map(|r| r.features).collect();
     let raw = super::predict_raw_chunked(models, &feats)?;
     let fit_rows: Vec<FitRow> = simp_rows
@@ -106,23 +110,7 @@ pub fn calibrate(
         })
         .collect();
     let k = folds.folds.len();
-    let progress = Progress::new("calibrate", k as u64 + 1);
-    let fits: Vec<SimpCalibration> = (0..=k)
-        .into_par_iter()
-        .map(|held| {
-            // held == k: every fold (the served fit).
-            let train: Vec<&FitRow> = fit_rows
-                .iter()
-                .zip(&row_fold)
-                .filter(|(_, f)| **f != held)
-                .map(|(r, _)| r)
-                .collect();
-            let fit = simp_calibration::fit(&train, linear);
-            progress.inc(1);
-            fit
-        })
-        .collect();
-    progress.finish();
+    let fits = fit_per_fold(&fit_rows, &row_fold, k, linear);
     let fold_rows: Vec<usize> = (0..k)
         .map(|f| row_fold.iter().filter(|&&x| x == f).count())
         .collect();
@@ -143,25 +131,13 @@ pub fn calibrate(
         .map(|r: &SimpRow| r.source.as_str())
         .collect();
     let spec = CalibrationSpec {
-        fitted_on: format!(
-            "{}: {} sources, {} frames, {k}-fold over disjoint window groups{}{}{}",
-            prepared.display(),
+        fitted_on: fitted_on(
+            prepared,
             sources.len(),
             simp_rows.len(),
-            if folds.note.is_empty() {
-                String::new()
-            } else {
-                format!(" ({})", folds.note)
-            },
-            if linear {
-                "; temperature, biases and linear feature term"
-            } else {
-                "; temperature and biases only"
-            },
-            fits[k].speed_support.map_or(String::new(), |s| format!(
-                "; applied in full at {:.1}-{:.1} m/s, fading to none at {:.1} and {:.1} m/s",
-                s.full_from, s.full_to, s.min, s.max
-            ))
+            folds,
+            linear,
+            &fits[k],
         ),
         data_sha256: summary.data_sha256,
         served: fits[k].clone(),
@@ -181,6 +157,63 @@ pub fn calibrate(
         held_out,
         fold_rows,
     })
+}
+
+/// One calibration per held-out fold, then (last) the served one fitted on every fold.
+fn fit_per_fold(
+    fit_rows: &[FitRow],
+    row_fold: &[usize],
+    k: usize,
+    linear: bool,
+) -> Vec<SimpCalibration> {
+    let progress = Progress::new("calibrate", k as u64 + 1);
+    let fits = (0..=k)
+        .into_par_iter()
+        .map(|held| {
+            // held == k: every fold (the served fit).
+            let train: Vec<&FitRow> = fit_rows
+                .iter()
+                .zip(row_fold)
+                .filter(|(_, f)| **f != held)
+                .map(|(r, _)| r)
+                .collect();
+            let fit = simp_calibration::fit(&train, linear);
+            progress.inc(1);
+            fit
+        })
+        .collect();
+    progress.finish();
+    fits
+}
+
+/// The manifest's account of what the served calibration was fitted on.
+fn fitted_on(
+    prepared: &Path,
+    sources: usize,
+    frames: usize,
+    folds: &Folds,
+    linear: bool,
+    served: &SimpCalibration,
+) -> String {
+    format!(
+        "{}: {sources} sources, {frames} frames, {}-fold over disjoint window groups{}{}{}",
+        prepared.display(),
+        folds.folds.len(),
+        if folds.note.is_empty() {
+            String::new()
+        } else {
+            format!(" ({})", folds.note)
+        },
+        if linear {
+            "; temperature, biases and linear feature term"
+        } else {
+            "; temperature and biases only"
+        },
+        served.speed_support.map_or(String::new(), |s| format!(
+            "; applied in full at {:.1}-{:.1} m/s, fading to none at {:.1} and {:.1} m/s",
+            s.full_from, s.full_to, s.min, s.max
+        ))
+    )
 }
 
 /// A short Markdown table of the run: uncalibrated against held-out calibrated SIMP.
