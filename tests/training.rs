@@ -433,16 +433,15 @@ fn decoders_with_real_rows_are_evaluated_on_windows_they_never_saw() {
             assert!(bytes(&out, &file) == bytes(&out2, &file), "{file} changed");
         }
         let keep = format!("{prefix}keep_decoder.onnx");
-        if prefix.is_empty() {
-            for model in ["yield_paper", "pass_paper", "keep_paper"] {
-                let file = format!("{model}_decoder.onnx");
-                assert!(bytes(&out, &file) == bytes(&out2, &file), "{file} changed");
-            }
-        }
         assert!(
             bytes(&out, &keep) != bytes(&out2, &keep),
             "{keep} did not change"
         );
+    }
+    // The paper-state decoders are served only (no fold sets).
+    for model in ["yield_paper", "pass_paper", "keep_paper"] {
+        let file = format!("{model}_decoder.onnx");
+        assert!(bytes(&out, &file) == bytes(&out2, &file), "{file} changed");
     }
 }
 

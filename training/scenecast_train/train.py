@@ -186,9 +186,11 @@ def area_weights(counts, keep_share=None):
     return w * counts.sum() / max((w * counts).sum(), 1e-12)
 
 
-def train_simp(root, args, rng):
+def train_simp(root, args):
     """SIMP trained and exported; returns the export, its training record, the held-out rows and
     the training rows' features (their ranges go into the manifest)."""
+    # SIMP's own stream (the decoders seed theirs in `own_streams`).
+    rng = np.random.default_rng(args.seed)
     tr, te = finetune.simp_sets(root, args.folds, args.hold_out)
     fit_rows, val_rows = data.by_event_split(tr["event"], 0.1, args.seed)
     if args.init_from:
@@ -580,7 +582,6 @@ def main():
         ap.error("--real-data needs --decoders-only (SIMP learns real data through `scenecast calibrate`)")
     torch.manual_seed(args.seed)
     torch.set_num_threads(args.threads)
-    rng = np.random.default_rng(args.seed)
     summary = data.summary(args.data)
     os.makedirs(os.path.join(args.out, "golden"), exist_ok=True)
     t0 = time.time()
@@ -596,7 +597,7 @@ def main():
         kept = finetune.copy_simp(args.init_from, args.out)
         gold, simp_info, ranges, calibration = {"simp": kept["golden"]}, kept["training"], kept["ranges"], kept["calibration"]
     else:
-        simp, simp_info, simp_te, simp_train_features = train_simp(args.data, args, rng)
+        simp, simp_info, simp_te, simp_train_features = train_simp(args.data, args)
         export_onnx(simp, (torch.zeros(2, len(summary["feature_names"])),), os.path.join(args.out, "simp.onnx"), ["features"], "simp_out")
         feats = simp_te["features"][:8] if len(simp_te["area"]) >= 8 else data.simp(args.data, "train")["features"][:8]
         gold = {"simp": golden(simp, (t(feats),), ["features"], "simp_out")}

@@ -168,15 +168,18 @@ impl Recording {
     }
 }
 
-/// `XX_tracksMeta.csv`: each vehicle's (driving direction, NGSIM class).
-fn read_vehicles(prefix: &Path) -> Result<BTreeMap<u64, (u8, u8)>> {
+/// Each vehicle's (driving direction, NGSIM class), by id.
+type Vehicles = BTreeMap<u64, (u8, u8)>;
+
+/// `XX_tracksMeta.csv`: every vehicle's direction and class.
+fn read_vehicles(prefix: &Path) -> Result<Vehicles> {
     let meta = Table::read(&file(prefix, "tracksMeta"))?;
     let (mid, mdir, mclass) = (
         meta.col("id")?,
         meta.col("drivingDirection")?,
         meta.col("class")?,
     );
-    let mut vehicles = BTreeMap::new();
+    let mut vehicles = Vehicles::new();
     for r in 0..meta.rows.len() {
         let id = meta.num(r, mid)? as u64;
         let dir = meta.num(r, mdir)? as u8;
@@ -202,11 +205,7 @@ fn read_vehicles(prefix: &Path) -> Result<BTreeMap<u64, (u8, u8)>> {
 type Samples = BTreeMap<u64, (Vec<Sample>, f64, f64)>;
 
 /// `XX_tracks.csv` in our frame: every row once, then turned into its direction's axes.
-fn read_samples(
-    prefix: &Path,
-    rec: &Recording,
-    vehicles: &BTreeMap<u64, (u8, u8)>,
-) -> Result<Samples> {
+fn read_samples(prefix: &Path, rec: &Recording, vehicles: &Vehicles) -> Result<Samples> {
     let tr = Table::read(&file(prefix, "tracks"))?;
     let c = |n: &str| tr.col(n);
     let (cf, cid, cx, cy, cw, ch, cvx, cax) = (
@@ -266,7 +265,7 @@ fn read_samples(
 fn carriageway(
     dir: u8,
     rec: &Recording,
-    vehicles: &BTreeMap<u64, (u8, u8)>,
+    vehicles: &Vehicles,
     samples: &Samples,
 ) -> Option<Carriageway> {
     let markings_m = rec.markings_m(dir);
