@@ -241,6 +241,19 @@ fn calibrate_fits_held_out_folds_that_eval_applies() {
 /// Off a terminal (CI, a pipe) the long phases report in a few plain lines, without the bar's
 /// carriage returns and escape codes (on a terminal they draw an indicatif bar instead).
 #[test]
+fn eval_names_a_source_that_is_no_longer_where_prepare_read_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let csv = fixture(dir.path());
+    let prep = dir.path().join("prep");
+    scenecast::data::prepare::prepare(std::slice::from_ref(&csv), None, &prep, &Default::default())
+        .unwrap();
+    std::fs::rename(&csv, dir.path().join("moved.csv")).unwrap();
+    let err = eval_with(&prep, &dir.path().join("report"), &common::models_dir()).unwrap_err();
+    assert!(err.contains(&csv.display().to_string()), "{err}");
+    assert!(err.contains("the directory `prepare` ran in"), "{err}");
+}
+
+#[test]
 fn progress_off_a_terminal_is_a_few_plain_lines() {
     let dir = tempfile::tempdir().unwrap();
     let csv = fixture(dir.path());

@@ -179,6 +179,19 @@ fn read_sources(summary: &Summary) -> Result<BTreeMap<String, Traffic>> {
     for s in &summary.sources {
         let path = Path::new(&s.path);
         let road_path = road::beside(path);
+        // The summary keeps each path as `prepare` was given it, so a relative one only
+        // resolves from the directory `prepare` ran in: say so rather than a bare ENOENT.
+        if let Some(missing) = [path, road_path.as_path()]
+            .into_iter()
+            .find(|p| !p.exists())
+        {
+            return Err(bad_data(
+                &missing.display().to_string(),
+                "the file `prepare` read is not there: run from the directory `prepare` ran in \
+                 (relative paths are kept as given), or prepare the data again"
+                    .into(),
+            ));
+        }
         if scenecast_data::prepare::sha256_file(path)? != s.sha256
             || scenecast_data::prepare::sha256_file(&road_path)? != s.road_sha256
         {
