@@ -238,8 +238,7 @@ fn calibrate_fits_held_out_folds_that_eval_applies() {
     assert!(err.contains("in none of its folds"), "{err}");
 }
 
-/// Off a terminal (CI, a pipe) the long phases report in a few plain lines, without the bar's
-/// carriage returns and escape codes (on a terminal they draw an indicatif bar instead).
+/// A source moved after `prepare` is named in the error, with what to do about it.
 #[test]
 fn eval_names_a_source_that_is_no_longer_where_prepare_read_it() {
     let dir = tempfile::tempdir().unwrap();
@@ -253,6 +252,8 @@ fn eval_names_a_source_that_is_no_longer_where_prepare_read_it() {
     assert!(err.contains("the directory `prepare` ran in"), "{err}");
 }
 
+/// Off a terminal (CI, a pipe) the long phases report in a few plain lines, without the bar's
+/// carriage returns and escape codes (on a terminal they draw an indicatif bar instead).
 #[test]
 fn progress_off_a_terminal_is_a_few_plain_lines() {
     let dir = tempfile::tempdir().unwrap();
