@@ -76,8 +76,13 @@ fn eval_writes_table_one_baselines_and_figures() {
     let dir = tempfile::tempdir().unwrap();
     let csv = fixture(dir.path());
     let prep = dir.path().join("prep");
-    let summary =
-        scenecast::data::prepare::prepare(&[csv], None, &prep, &Default::default()).unwrap();
+    let summary = scenecast::data::prepare::prepare(
+        std::slice::from_ref(&csv),
+        None,
+        &prep,
+        &Default::default(),
+    )
+    .unwrap();
     let out = dir.path().join("report");
     let r = eval(&prep, &out);
 
@@ -86,6 +91,21 @@ fn eval_writes_table_one_baselines_and_figures() {
     assert_eq!(r["simp"]["rows"].as_u64(), Some(prepared_rows as u64));
     let acc = r["simp"]["accuracy"].as_f64().unwrap();
     assert!((0.0..=1.0).contains(&acc));
+
+    // A planner's balance is the traffic's: every row of the fixture, every lane change.
+    let rows = std::fs::read_to_string(&csv).unwrap().lines().count() - 1;
+    let changes: u64 = summary
+        .event_counts
+        .values()
+        .flat_map(|m| m.iter())
+        .filter(|(kind, _)| kind.as_str() != "keep")
+        .map(|(_, n)| *n as u64)
+        .sum();
+    let b = &r["planner_balance"];
+    assert_eq!(b["vehicle_frames"].as_u64(), Some(rows as u64));
+    assert_eq!(b["lane_changes"].as_u64(), Some(changes));
+    let share = b["keep_share"].as_f64().unwrap();
+    assert!((share - (1.0 - changes as f64 * 60.0 / rows as f64)).abs() < 1e-12);
 
     // Keep has its single 4 s column; every lane-change row that has cases is filled at every
     // horizon, with finite errors and a sample count of 16 per case.
@@ -132,6 +152,8 @@ fn eval_writes_table_one_baselines_and_figures() {
     // The Markdown report carries the paper's numbers beside ours, and the figures exist.
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(md.contains("## Table I (a)") && md.contains("## Table I (b)"));
+    let weighted_keep = format!("| always keep | {share:.3} | {:.3} |", 2.0 * (1.0 - share));
+    assert!(md.contains(&weighted_keep), "{weighted_keep}");
     let yield_pred = md
         .lines()
         .find(|l| l.starts_with("| Yield | pred |"))

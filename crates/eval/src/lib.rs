@@ -28,7 +28,7 @@ mod scoring;
 
 use metrics::{BinnedError, Calibration, SquaredError};
 use scenecast_core::api::{OutputOptions, ValidRequest};
-use scenecast_core::areas::{MotionModel, N_AREAS};
+use scenecast_core::areas::{Area, MotionModel, N_AREAS};
 use scenecast_core::error::Result;
 use scenecast_core::features::{N_SIMP_FEATURES, StateLayout};
 use scenecast_core::models::ModelSet;
@@ -395,6 +395,8 @@ pub struct SimpMetrics {
     pub keep_accuracy: f64,
     /// Brier score of always answering keep with weight 1.
     pub keep_brier: f64,
+    /// Per true area: the sum of the rows' Brier scores (for [`SimpMetrics::at_keep_share`]).
+    pub brier_sum_per_area: [f64; N_AREAS],
     /// Accuracy of the training split's area frequencies (masked, renormalised), if known.
     pub prior_accuracy: Option<f64>,
     /// Brier score of those frequencies.
@@ -426,6 +428,27 @@ pub struct SimpMetrics {
 }
 
 impl SimpMetrics {
+    /// Accuracy and Brier score with the keep rows weighted to share `keep_share` of the rows
+    /// and the lane-change rows the rest (each group keeping its own scores); `None` without
+    /// rows of both kinds.
+    pub fn at_keep_share(&self, keep_share: f64) -> Option<(f64, f64)> {
+        let keep = Area::Keep.index();
+        let n_keep = self.rows_per_area[keep] as f64;
+        let n_change = (self.rows - self.rows_per_area[keep]) as f64;
+        if n_keep == 0.0 || n_change == 0.0 {
+            return None;
+        }
+        let hits_keep = self.confusion[keep][keep] as f64;
+        let hits_change: f64 = (0..N_AREAS)
+            .filter(|&a| a != keep)
+            .map(|a| self.confusion[a][a] as f64)
+            .sum();
+        let brier_keep = self.brier_sum_per_area[keep];
+        let brier_change = self.brier_sum_per_area.iter().sum::<f64>() - brier_keep;
+        let mix = |k: f64, c: f64| keep_share * k / n_keep + (1.0 - keep_share) * c / n_change;
+        Some((mix(hits_keep, hits_change), mix(brier_keep, brier_change)))
+    }
+
     /// Share of the late lane-change rows whose top area is the true one.
     pub fn late_top_share(&self) -> Option<f64> {
         (self.late_rows > 0).then(|| self.late_top_hits as f64 / self.late_rows as f64)
@@ -483,6 +506,34 @@ pub enum Role {
     Reference,
     /// Anyone else.
     Other,
+}
+
+/// The frame balance a planner meets on the evaluated traffic: it asks at every frame of every
+/// vehicle, where the protocol takes one keep window per vehicle but every lane change, so the
+/// events' own mix of keep and lane-change frames depends on how long the tracks are
+/// (docs/simp-calibration.md, "What it costs on simulated traffic").
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct PlannerBalance {
+    /// Frames of every track of the evaluated sources.
+    pub vehicle_frames: u64,
+    /// Lane changes in those sources (every split).
+    pub lane_changes: u64,
+    /// Share of the vehicle-frames with no crossing within SIMP's window: 1 - lane changes x
+    /// the window's frames / vehicle-frames, at least 0.
+    pub keep_share: f64,
+}
+
+impl PlannerBalance {
+    /// The balance of `lane_changes` crossings over `vehicle_frames` frames.
+    pub fn new(vehicle_frames: u64, lane_changes: u64) -> PlannerBalance {
+        let window = scenecast_data::events::LANE_CHANGE_WINDOW as f64;
+        let changing = (lane_changes as f64 * window / vehicle_frames.max(1) as f64).min(1.0);
+        PlannerBalance {
+            vehicle_frames,
+            lane_changes,
+            keep_share: 1.0 - changing,
+        }
+    }
 }
 
 /// Everything an evaluation produced.
@@ -544,6 +595,8 @@ pub struct Report {
     /// Frames beyond the speeds of their SIMP calibration: (weights' correction applied in
     /// part, not at all); None without a calibration.
     pub beyond_calibration: Option<(u64, u64)>,
+    /// The frame balance a planner meets on this traffic, for SIMP's scores at it.
+    pub planner_balance: PlannerBalance,
     /// Wall time of the run (s).
     pub seconds: f64,
     /// Scenes to draw (not in the JSON).
@@ -608,6 +661,7 @@ pub fn evaluate(
         cases,
         case_row,
         case_event,
+        planner_balance,
     } = label_prepared(prepared, opts.split, opts.sources.as_ref())?;
     let (trained_on_this_data, trained_on_more) = trained_on(&models, &summary);
     if opts.split == SplitFilter::Train && !trained_on_this_data {
@@ -668,6 +722,7 @@ pub fn evaluate(
         simp_uncalibrated,
         out_of_distribution,
         beyond_calibration,
+        planner_balance,
         seconds: started.elapsed().as_secs_f64(),
         scenes,
     })
@@ -862,4 +917,78 @@ fn scene_plot(predictor: &Predictor, c: &Case, opts: &EvalOptions) -> Result<Sce
         truth_pred: c.truth_pred.iter().map(|p| (p[0], p[1])).collect(),
         truth_ref: c.truth_ref.iter().flatten().map(|p| (p[0], p[1])).collect(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Metrics of four frames, by hand: two keep (one right, Brier 0.1 and 1.5), one
+    /// left-behind (right, 0.2), one right-ahead (called keep, 1.8).
+    fn four_frames() -> SimpMetrics {
+        let keep = Area::Keep.index();
+        let mut confusion = [[0; N_AREAS]; N_AREAS];
+        confusion[keep][keep] = 1;
+        confusion[keep][0] = 1;
+        confusion[0][0] = 1;
+        confusion[3][keep] = 1;
+        let mut rows_per_area = [0; N_AREAS];
+        rows_per_area[keep] = 2;
+        rows_per_area[0] = 1;
+        rows_per_area[3] = 1;
+        let mut brier_sum_per_area = [0.0; N_AREAS];
+        brier_sum_per_area[keep] = 1.6;
+        brier_sum_per_area[0] = 0.2;
+        brier_sum_per_area[3] = 1.8;
+        SimpMetrics {
+            rows: 4,
+            rows_per_area,
+            accuracy: 0.5,
+            brier: 0.9,
+            keep_accuracy: 0.5,
+            keep_brier: 1.0,
+            brier_sum_per_area,
+            prior_accuracy: None,
+            prior_brier: None,
+            confusion,
+            calibration: Calibration::new(10),
+            ece: 0.0,
+            ttlc_error: BinnedError::new(vec![0.0, 1.0]),
+            truth_passes_final_check: [0; N_AREAS],
+            final_density_epsilon: 0.0,
+            late_rows: 0,
+            late_top_hits: 0,
+            late_true_sampled: 0,
+            min_weight: 0.01,
+            ttlc_recent: SquaredError::default(),
+        }
+    }
+
+    #[test]
+    fn scores_at_a_keep_share_by_hand() {
+        let m = four_frames();
+        // At the frames' own balance the weighted scores are the plain ones.
+        let (acc, brier) = m.at_keep_share(0.5).unwrap();
+        assert!((acc - 0.5).abs() < 1e-12 && (brier - 0.9).abs() < 1e-12);
+        // Keep 0.9: accuracy 0.9 * 1/2 + 0.1 * 1/2; Brier 0.9 * 1.6/2 + 0.1 * 2.0/2.
+        let (acc, brier) = m.at_keep_share(0.9).unwrap();
+        assert!((acc - 0.5).abs() < 1e-12, "{acc}");
+        assert!((brier - 0.82).abs() < 1e-12, "{brier}");
+        // Keep 0.1: Brier 0.1 * 0.8 + 0.9 * 1.0.
+        let (_, brier) = m.at_keep_share(0.1).unwrap();
+        assert!((brier - 0.98).abs() < 1e-12, "{brier}");
+        let mut only_keep = m.clone();
+        only_keep.rows = 2;
+        only_keep.rows_per_area = [0, 0, 0, 0, 2];
+        assert_eq!(only_keep.at_keep_share(0.9), None);
+    }
+
+    #[test]
+    fn planner_balance_by_hand() {
+        // 5 crossings x 60 frames of 1000: 0.7 keep.
+        assert!((PlannerBalance::new(1000, 5).keep_share - 0.7).abs() < 1e-12);
+        // More crossing frames than frames: none keep; no frames at all: all keep.
+        assert_eq!(PlannerBalance::new(100, 5).keep_share, 0.0);
+        assert_eq!(PlannerBalance::new(0, 0).keep_share, 1.0);
+    }
 }

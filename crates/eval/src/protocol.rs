@@ -4,7 +4,7 @@
 //! over the frames under the calibration that did not see their fold, and the predictors
 //! (ours, with per-fold calibrations) set up for the cases.
 
-use crate::{HORIZONS, Row, SplitFilter};
+use crate::{HORIZONS, PlannerBalance, Row, SplitFilter};
 use rayon::prelude::*;
 use scenecast_core::areas::{Agent, MotionModel, N_AREAS};
 use scenecast_core::error::{Error, Result};
@@ -77,6 +77,8 @@ pub(crate) struct LabelledData {
     /// Per case: the index of its frame's SIMP row, and of its event.
     pub(crate) case_row: Vec<usize>,
     pub(crate) case_event: Vec<usize>,
+    /// The frame balance of the evaluated sources' traffic.
+    pub(crate) planner_balance: PlannerBalance,
 }
 
 /// The stem of a source path (`dir/USA_US101-3_1_T-1.csv` -> `USA_US101-3_1_T-1`), which names
@@ -127,6 +129,7 @@ pub(crate) fn label_prepared(
             (e, ev)
         })
         .collect();
+    let planner_balance = planner_balance(&summary, &traffics, sources);
     let mut event_counts: BTreeMap<String, u64> = BTreeMap::new();
     for (e, _) in &selected {
         *event_counts.entry(e.kind.name().to_string()).or_default() += 1;
@@ -170,7 +173,30 @@ pub(crate) fn label_prepared(
         cases,
         case_row,
         case_event,
+        planner_balance,
     })
+}
+
+/// Every vehicle-frame and lane change of the sources evaluated (`sources`, or all), whatever
+/// the split: the balance is the traffic's, not the events'.
+fn planner_balance(
+    summary: &Summary,
+    traffics: &BTreeMap<String, Traffic>,
+    sources: Option<&BTreeSet<String>>,
+) -> PlannerBalance {
+    let chosen = |path: &str| sources.is_none_or(|s| s.contains(&source_stem(path)));
+    let vehicle_frames = traffics
+        .iter()
+        .filter(|(path, _)| chosen(path))
+        .flat_map(|(_, t)| &t.tracks)
+        .map(|t| t.frames.len() as u64)
+        .sum();
+    let lane_changes = summary
+        .events
+        .iter()
+        .filter(|e| e.kind != EventKind::Keep && chosen(&e.source))
+        .count() as u64;
+    PlannerBalance::new(vehicle_frames, lane_changes)
 }
 
 /// Every source, re-read and filtered as `prepare` did, checked against its hash.

@@ -408,6 +408,7 @@ fn simp_section(s: &mut String, r: &Report) {
         );
     }
     s.push('\n');
+    planner_balance_table(s, r);
     if let Some((part, none)) = r.beyond_calibration {
         let share = |k: u64| f3((m.rows > 0).then(|| k as f64 / m.rows as f64));
         let _ = writeln!(
@@ -581,4 +582,45 @@ fn figures_section(s: &mut String, r: &Report, scene_files: &[(String, String)])
             let _ = writeln!(s, "![{title}]({f})\n");
         }
     }
+}
+
+/// SIMP's scores with the frames weighted to the balance a planner meets on this traffic.
+fn planner_balance_table(s: &mut String, r: &Report) {
+    let b = &r.planner_balance;
+    let (Some((acc, brier)), Some((u_acc, u_brier))) = (
+        r.simp.at_keep_share(b.keep_share),
+        r.simp_uncalibrated.at_keep_share(b.keep_share),
+    ) else {
+        return;
+    };
+    let _ = writeln!(
+        s,
+        "At a planner's frame balance: it asks at every frame, and {} lane changes x {} frames \
+         over the sources' {} vehicle-frames leave {:.3} of them with no crossing within 6 s; \
+         these events' frames are {:.3} keep (the protocol takes one keep window per vehicle but \
+         every lane change). The same scores with the keep frames weighted to {:.3} \
+         (docs/simp-calibration.md, \"What it costs on simulated traffic\"):\n",
+        b.lane_changes,
+        scenecast_data::events::LANE_CHANGE_WINDOW,
+        b.vehicle_frames,
+        b.keep_share,
+        r.simp.keep_accuracy,
+        b.keep_share
+    );
+    let _ = writeln!(
+        s,
+        "| predictor, keep frames weighted to {:.3} | area accuracy | Brier score |\n|---|---|---|",
+        b.keep_share
+    );
+    let _ = writeln!(s, "| SIMP | {acc:.3} | {brier:.3} |");
+    let _ = writeln!(
+        s,
+        "| SIMP without its calibration | {u_acc:.3} | {u_brier:.3} |"
+    );
+    let _ = writeln!(
+        s,
+        "| always keep | {:.3} | {:.3} |\n",
+        b.keep_share,
+        2.0 * (1.0 - b.keep_share)
+    );
 }

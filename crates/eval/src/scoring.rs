@@ -250,6 +250,7 @@ pub(crate) fn simp_metrics(
         brier: 0.0,
         keep_accuracy: 0.0,
         keep_brier: 0.0,
+        brier_sum_per_area: [0.0; N_AREAS],
         prior_accuracy: prior.map(|_| 0.0),
         prior_brier: prior.map(|_| 0.0),
         confusion: [[0; N_AREAS]; N_AREAS],
@@ -270,7 +271,9 @@ pub(crate) fn simp_metrics(
         let best = metrics::argmax(&o.weights);
         m.confusion[r.area][best] += 1;
         m.accuracy += (best == r.area) as u8 as f64 / n;
-        m.brier += metrics::brier(&o.weights, r.area) / n;
+        let brier = metrics::brier(&o.weights, r.area);
+        m.brier += brier / n;
+        m.brier_sum_per_area[r.area] += brier;
         m.keep_accuracy += (r.area == keep) as u8 as f64 / n;
         m.keep_brier += metrics::brier(&one_keep, r.area) / n;
         if let (Some(p), Some(acc), Some(br)) =
