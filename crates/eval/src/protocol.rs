@@ -177,25 +177,22 @@ pub(crate) fn label_prepared(
     })
 }
 
-/// Every vehicle-frame and lane change of the sources evaluated (`sources`, or all), whatever
-/// the split: the balance is the traffic's, not the events'.
+/// Every vehicle-frame of the sources evaluated (`sources`, or all) and the lane changes
+/// `prepare` counted in them, whatever the split: the balance is the traffic's, not the events'.
 fn planner_balance(
     summary: &Summary,
     traffics: &BTreeMap<String, Traffic>,
     sources: Option<&BTreeSet<String>>,
 ) -> PlannerBalance {
-    let chosen = |path: &str| sources.is_none_or(|s| s.contains(&source_stem(path)));
-    let vehicle_frames = traffics
+    let (vehicle_frames, lane_changes) = summary
+        .sources
         .iter()
-        .filter(|(path, _)| chosen(path))
-        .flat_map(|(_, t)| &t.tracks)
-        .map(|t| t.frames.len() as u64)
-        .sum();
-    let lane_changes = summary
-        .events
-        .iter()
-        .filter(|e| e.kind != EventKind::Keep && chosen(&e.source))
-        .count() as u64;
+        .filter(|s| sources.is_none_or(|chosen| chosen.contains(&source_stem(&s.path))))
+        .fold((0, 0), |(frames, changes), s| {
+            let tracks = traffics.get(&s.path).map_or(&[][..], |t| &t.tracks[..]);
+            let n: usize = tracks.iter().map(|t| t.frames.len()).sum();
+            (frames + n as u64, changes + s.lane_changes as u64)
+        });
     PlannerBalance::new(vehicle_frames, lane_changes)
 }
 
