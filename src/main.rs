@@ -29,6 +29,10 @@ enum Command {
     /// highD recordings -> NGSIM-format files, one per driving direction, with their road files
     /// (`<out>/<XX>_dir<1|2>.csv` and `.road.json`), for `prepare` and `stats`.
     Highd(commands::highd::Args),
+    /// CommonRoad scenarios (XML 2018b and 2020a, with solution files) -> NGSIM-format files and
+    /// their road files (`<out>/<name>.csv` and `.road.json`); consecutive windows of one
+    /// recording become whole tracks.
+    Commonroad(commands::commonroad::Args),
     /// Traffic statistics of NGSIM-format files (calibration of simulated against real traffic).
     Stats(commands::stats::Args),
     /// Held-out events -> the paper's Table I, baselines, probabilistic metrics and figures
@@ -73,6 +77,7 @@ fn main() -> anyhow::Result<()> {
         Command::Healthcheck(args) => commands::healthcheck::run(args),
         Command::Prepare(args) => commands::prepare::run(args),
         Command::Highd(args) => commands::highd::run(args),
+        Command::Commonroad(args) => commands::commonroad::run(args),
         Command::Stats(args) => commands::stats::run(args),
         Command::Eval(args) => commands::eval::run(args),
         Command::Calibrate(args) => commands::calibrate::run(args),

@@ -18,6 +18,7 @@ pub struct ModelsDir {
 }
 
 pub mod calibrate;
+pub mod commonroad;
 pub mod eval;
 pub mod healthcheck;
 pub mod highd;

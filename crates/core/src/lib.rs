@@ -11,7 +11,8 @@
 //! plans, which the sampler follows for the ego), `what_if` (forced models, fixed T, chosen
 //! areas or weights) and `ekf` (a vehicle's history -> its state, the data path's forward
 //! filter). `out_of_distribution` flags inputs outside the training data, `cancel` stops
-//! work whose client is gone, `models` reads the manifest and loads a model directory through
+//! work whose client is gone, `reference_line` is a road's polyline and the (arc length, offset)
+//! frame it defines, `models` reads the manifest and loads a model directory through
 //! a [`net::NetLoader`]. Every failure is an [`Error`].
 
 pub mod api;
@@ -29,6 +30,7 @@ pub mod models;
 pub mod net;
 pub mod out_of_distribution;
 pub mod predictor;
+pub mod reference_line;
 pub mod sampler;
 pub mod scene;
 pub mod simp;
