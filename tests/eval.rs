@@ -361,3 +361,176 @@ fn ttlc_from_truth_changes_only_the_lane_change_rows_of_table_one() {
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("--ttlc-from-truth"));
 }
+
+/// CRPS, 90 % interval (type-7 quantiles) and mean of samples, computed here from scratch: the
+/// pairwise form of E|X - X'| rather than the report's order statistics.
+fn sample_scores(xs: &mut [f64], y: f64) -> (f64, bool, f64, f64) {
+    xs.sort_by(f64::total_cmp);
+    let n = xs.len() as f64;
+    let to_truth = xs.iter().map(|x| (x - y).abs()).sum::<f64>() / n;
+    let pairs = xs
+        .iter()
+        .flat_map(|a| xs.iter().map(move |b| (a - b).abs()))
+        .sum::<f64>()
+        / (n * n);
+    let q = |p: f64| {
+        let h = (xs.len() - 1) as f64 * p;
+        let lo = h.floor() as usize;
+        let hi = (lo + 1).min(xs.len() - 1);
+        xs[lo] + (h - lo as f64) * (xs[hi] - xs[lo])
+    };
+    let (lo, hi) = (q(0.05), q(0.95));
+    let mean = xs.iter().sum::<f64>() / n;
+    (
+        to_truth - 0.5 * pairs,
+        lo <= y && y <= hi,
+        hi - lo,
+        (mean - y).abs(),
+    )
+}
+
+/// The full-horizon section is what the service answers: every case `eval --requests-out`
+/// writes, posted to a real server on loopback and scored here, gives the report's numbers.
+#[tokio::test]
+async fn full_horizon_scores_match_the_served_answers_over_http() {
+    let dir = tempfile::tempdir().unwrap();
+    let csv = fixture(dir.path());
+    let prep = dir.path().join("prep");
+    scenecast::data::prepare::prepare(std::slice::from_ref(&csv), None, &prep, &Default::default())
+        .unwrap();
+    let out = dir.path().join("report");
+    let cases = dir.path().join("cases.jsonl");
+    let o = run_eval_with_args(
+        &prep,
+        &out,
+        &common::models_dir(),
+        &[
+            "--full-samples",
+            "24",
+            "--requests-out",
+            cases.to_str().unwrap(),
+        ],
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let r: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    let f = &r["full_horizon"];
+    assert_eq!(f["samples"].as_u64(), Some(24));
+    let times: Vec<f64> = f["times_s"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t.as_f64().unwrap())
+        .collect();
+    assert_eq!(times, vec![0.5, 1.0, 2.0, 3.0, 4.0]);
+
+    // group -> per time -> per axis: (n, crps, covered, width, |mean - truth|) sums.
+    type Sums = Vec<[(u64, f64, u64, f64, f64); 2]>;
+    let mut mine: std::collections::BTreeMap<String, (u64, Sums)> = Default::default();
+    let s = common::TestServer::start().await;
+    let text = std::fs::read_to_string(&cases).unwrap();
+    let mut posted = 0;
+    for line in text.lines() {
+        let c: Value = serde_json::from_str(line).unwrap();
+        let (status, resp) = s.post(&c["body"]).await;
+        assert_eq!(status, 200, "{resp}");
+        posted += 1;
+        let paths: Vec<&Value> = resp["predictions"][0]["areas"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .flat_map(|a| a["samples"].as_array().into_iter().flatten())
+            .map(|s| &s["pred"])
+            .collect();
+        assert_eq!(paths.len(), 24);
+        for g in [c["group"].as_str().unwrap(), "all"] {
+            let e = mine
+                .entry(g.to_string())
+                .or_insert_with(|| (0, vec![[(0, 0.0, 0, 0.0, 0.0); 2]; 5]));
+            e.0 += 1;
+            for (ti, t) in times.iter().enumerate() {
+                let k = (t * 10.0).round() as usize - 1;
+                let Some(truth) = c["truth"][k].as_array() else {
+                    continue;
+                };
+                for (axis, field) in ["x", "y"].iter().enumerate() {
+                    let mut xs: Vec<f64> = paths
+                        .iter()
+                        .map(|p| p[field][k].as_f64().unwrap())
+                        .collect();
+                    let (crps, cov, width, mae) =
+                        sample_scores(&mut xs, truth[axis].as_f64().unwrap());
+                    let acc = &mut e.1[ti][axis];
+                    acc.0 += 1;
+                    acc.1 += crps;
+                    acc.2 += cov as u64;
+                    acc.3 += width;
+                    acc.4 += mae;
+                }
+            }
+        }
+    }
+    s.stop().await.unwrap();
+    assert!(posted > 20, "{posted} cases");
+    let groups = f["groups"].as_array().unwrap();
+    let order = [
+        "lane_change_4s",
+        "lane_change_3s",
+        "lane_change_2s",
+        "lane_change_1_5s",
+        "lane_change_1s",
+        "lane_change_0_5s",
+        "keep",
+        "all",
+    ];
+    assert_eq!(
+        groups
+            .iter()
+            .map(|g| g["key"].as_str().unwrap())
+            .collect::<Vec<_>>(),
+        order
+            .into_iter()
+            .filter(|k| mine.contains_key(*k))
+            .collect::<Vec<_>>()
+    );
+    assert!(mine.len() > 3, "{:?}", mine.keys());
+    for g in groups {
+        let key = g["key"].as_str().unwrap();
+        let (cases, sums) = &mine[key];
+        assert_eq!(g["cases"].as_u64(), Some(*cases), "{key}");
+        for (ti, pair) in g["times"].as_array().unwrap().iter().enumerate() {
+            for axis in 0..2 {
+                let rep = &pair[axis];
+                let (n, crps, cov, width, mae) = sums[ti][axis];
+                assert_eq!(rep["n"].as_u64(), Some(n), "{key} {ti} {axis}");
+                assert_eq!(rep["covered"].as_u64(), Some(cov), "{key} {ti} {axis}");
+                for (name, got, want) in [
+                    ("crps", rep["crps_sum"].as_f64().unwrap(), crps),
+                    ("width", rep["width_sum"].as_f64().unwrap(), width),
+                    ("mean", rep["mean_abs_sum"].as_f64().unwrap(), mae),
+                ] {
+                    // The JSON carries the f32 positions' shortest decimals: at 100-200 m
+                    // they differ from the f32 values the report scored by up to 8e-6 m.
+                    assert!(
+                        (got - want).abs() <= 2e-5 * n as f64,
+                        "{key} t{ti} axis {axis} {name}: report {got}, over HTTP {want}"
+                    );
+                }
+            }
+        }
+    }
+
+    // Known answers from the fixture: keepers hold their lane at a constant speed, so the
+    // in-lane constant velocity forecast is right laterally and longitudinally.
+    let keep = groups.iter().find(|g| g["key"] == "keep").unwrap();
+    for pair in keep["times"].as_array().unwrap() {
+        for axis in 0..2 {
+            let a = &pair[axis];
+            let mae = a["forecast_abs_sum"][1].as_f64().unwrap() / a["n"].as_f64().unwrap();
+            assert!(mae < 0.05, "in-lane CV on keepers: {mae}");
+        }
+    }
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("## The whole horizon: the served mixture as a distribution"));
+    assert!(md.lines().any(|l| l.starts_with("| all | ")), "{md}");
+}

@@ -44,6 +44,13 @@ pub struct Args {
     /// The fold of --folds to evaluate (0-based).
     #[arg(long, requires = "folds")]
     pub fold: Option<usize>,
+    /// Samples of each request the full-horizon scores post.
+    #[arg(long, default_value_t = 128)]
+    pub full_samples: usize,
+    /// Write the full-horizon requests with their truths here (JSON lines), to post them over
+    /// HTTP (`scripts/eval-over-http`). Made from the data: keep highD's out of the repository.
+    #[arg(long)]
+    pub requests_out: Option<PathBuf>,
 }
 
 /// Runs the command.
@@ -61,8 +68,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         ttlc_from_truth,
         folds,
         fold,
+        full_samples,
+        requests_out,
     } = args;
-    anyhow::ensure!(samples > 0 && k > 0, "--samples and --k must be positive");
+    anyhow::ensure!(
+        samples > 0 && k > 0 && full_samples > 0,
+        "--samples, --k and --full-samples must be positive"
+    );
     anyhow::ensure!(
         ttlc_from_truth.is_none_or(f64::is_finite),
         "--ttlc-from-truth must be a finite number of seconds"
@@ -91,6 +103,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         title,
         ttlc_from_truth,
         sources,
+        full_samples,
+        requests_out,
         ..Default::default()
     };
     let report = scenecast::eval::evaluate(&data, set, &scenecast::tract::Tract, &opts)?;

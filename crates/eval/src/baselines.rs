@@ -110,6 +110,76 @@ pub fn predict(
         .collect()
 }
 
+/// The Intelligent Driver Model's parameters: Treiber and Kesting's motorway set (Traffic Flow
+/// Dynamics, table 11.2), the desired speed being the vehicle's own at the start or its
+/// leader's, whichever is higher.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Idm {
+    /// Maximum acceleration (m/s^2).
+    pub a: f64,
+    /// Comfortable deceleration (m/s^2).
+    pub b: f64,
+    /// Desired time gap (s).
+    pub time_gap: f64,
+    /// Standstill gap (m).
+    pub s0: f64,
+    /// Acceleration exponent.
+    pub delta: f64,
+}
+
+impl Default for Idm {
+    fn default() -> Self {
+        Idm {
+            a: 1.0,
+            b: 1.5,
+            time_gap: 1.0,
+            s0: 2.0,
+            delta: 4.0,
+        }
+    }
+}
+
+/// The leader an IDM follower reacts to: where its rear is and how fast it goes (held).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Leader {
+    /// Longitudinal position of its rear (its front minus its length) at the start (m).
+    pub rear: f64,
+    /// Its speed, held over the horizon (m/s).
+    pub speed: f64,
+}
+
+/// (lateral, longitudinal, speed) at steps 1..=n of an IDM follower of `leader` (none: a free
+/// road at the own speed, so constant speed), its lateral position held. Ballistic update per
+/// step: the speed changes by the IDM acceleration (floored at 0), the position by the mean
+/// speed over the step.
+pub fn idm_follower(
+    s: &Start,
+    leader: Option<&Leader>,
+    idm: &Idm,
+    n: usize,
+    dt: f64,
+) -> Vec<[f64; 3]> {
+    let v0 = leader.map_or(s.speed, |l| s.speed.max(l.speed)).max(0.1);
+    let (mut y, mut v) = (s.y, s.speed.max(0.0));
+    (1..=n)
+        .map(|k| {
+            let t = (k - 1) as f64 * dt;
+            let interaction = leader.map_or(0.0, |l| {
+                let gap = (l.rear + l.speed * t - y).max(0.1);
+                let dv = v - l.speed;
+                let wanted =
+                    idm.s0 + (v * idm.time_gap + v * dv / (2.0 * (idm.a * idm.b).sqrt())).max(0.0);
+                (wanted / gap).powi(2)
+            });
+            let acc = idm.a * (1.0 - (v / v0).powf(idm.delta) - interaction);
+            let v1 = (v + acc * dt).max(0.0);
+            y += 0.5 * (v + v1) * dt;
+            v = v1;
+            [s.x, y, v]
+        })
+        .collect()
+}
+
 /// Cubic Hermite from (x, lateral speed) at 0 to (mark, +-LANE_CHANGE_LATERAL_SPEED) at the
 /// crossing time; past it, straight on at that speed.
 fn lateral_cubic(s: &Start, c: &Crossing, t: f64) -> f64 {
@@ -172,5 +242,47 @@ mod tests {
         // A lane keep holds the lateral position.
         let k = predict(Baseline::LaneChange, &S, None, 2, 0.1);
         assert_eq!(k, vec![[2.0, 1.0, 10.0], [2.0, 2.0, 10.0]]);
+    }
+
+    #[test]
+    fn idm_follower_by_hand() {
+        let s = Start {
+            x: 1.5,
+            y: 0.0,
+            lateral_velocity: 0.4,
+            speed: 10.0,
+            acceleration: 2.0,
+        };
+        let idm = Idm::default();
+        // No leader: the desired speed is the own one, so constant speed in the lane.
+        let free = idm_follower(&s, None, &idm, 3, 0.1);
+        for (k, p) in free.iter().enumerate() {
+            assert!((p[0] - 1.5).abs() < 1e-12 && (p[2] - 10.0).abs() < 1e-12);
+            assert!((p[1] - (k + 1) as f64).abs() < 1e-12, "{p:?}");
+        }
+        // A standing leader's rear 20 m ahead: s* = 2 + 10 * 1 + 10 * 10 / (2 sqrt(1.5)), the
+        // first step's acceleration 1 - 1 - (s* / 20)^2.
+        let stop = Leader {
+            rear: 20.0,
+            speed: 0.0,
+        };
+        let p = idm_follower(&s, Some(&stop), &idm, 100, 0.1);
+        let wanted = 2.0 + 10.0 + 100.0 / (2.0 * 1.5f64.sqrt());
+        let v1 = 10.0 - 0.1 * (wanted / 20.0).powi(2);
+        assert!((p[0][2] - v1).abs() < 1e-12, "{:?}", p[0]);
+        assert!((p[0][1] - 0.05 * (10.0 + v1)).abs() < 1e-12);
+        // It stops behind the leader and stays there.
+        assert!(
+            p.iter().all(|q| q[1] < 20.0) && p[99][2] == 0.0,
+            "{:?}",
+            p[99]
+        );
+        // A faster leader far ahead: it speeds up towards the leader's speed.
+        let away = Leader {
+            rear: 200.0,
+            speed: 15.0,
+        };
+        let p = idm_follower(&s, Some(&away), &idm, 40, 0.1);
+        assert!(p[39][2] > 12.0 && p[39][2] < 15.0, "{:?}", p[39]);
     }
 }

@@ -20,6 +20,7 @@
 
 pub mod baselines;
 pub mod calibrate;
+pub mod full_horizon;
 pub mod metrics;
 pub mod plots;
 mod protocol;
@@ -206,6 +207,11 @@ pub struct EvalOptions {
     /// Only the events of these sources (file stems): one fold of a k-fold run, whose models
     /// were trained without it (docs/motion-models.md, "Decoders trained on real rows").
     pub sources: Option<BTreeSet<String>>,
+    /// Samples of each request the full-horizon scores post (a planner's default, 128).
+    pub full_samples: usize,
+    /// Where to write the full-horizon requests with their truths (JSON lines), to post them
+    /// over HTTP (`scripts/eval-over-http`).
+    pub requests_out: Option<std::path::PathBuf>,
 }
 
 impl Default for EvalOptions {
@@ -222,6 +228,8 @@ impl Default for EvalOptions {
             title: "evaluation".into(),
             ttlc_from_truth: None,
             sources: None,
+            full_samples: 128,
+            requests_out: None,
         }
     }
 }
@@ -578,6 +586,8 @@ pub struct Report {
     pub baselines: BaselineTable,
     /// The served prediction with K samples, per (event row: keep, yield, pass) and horizon.
     pub served: BTreeMap<String, Vec<Option<ServedCell>>>,
+    /// The served mixture scored as a distribution over the whole 4 s.
+    pub full_horizon: full_horizon::FullHorizon,
     /// Per model row: every (vehicle, quantity, horizon) cell against the better of constant
     /// velocity and constant acceleration on the same cases.
     pub verdicts: BTreeMap<String, Verdict>,
@@ -694,6 +704,7 @@ pub fn evaluate(
         .collect();
     let predictors = Predictors::new(&models, &calibration, &decoders)?;
     let served = served_scores(&predictors, &cases, &case_fold, opts)?;
+    let full_horizon = full_horizon::full_horizon(&predictors, &cases, &case_fold, opts)?;
     let scenes = scene_plots(&predictors, &cases, &case_event, &case_fold, opts)?;
     Ok(Report {
         verdicts,
@@ -716,6 +727,7 @@ pub fn evaluate(
         models: models_out,
         baselines: baselines_out,
         served,
+        full_horizon,
         simp,
         simp_calibration: calibration.description,
         decoders: decoders.description,

@@ -74,6 +74,37 @@ pub fn gaussian_nll(points: &[[f64; 2]], truth: [f64; 2], reg: f64) -> f64 {
     0.5 * m + 0.5 * det.ln() + (2.0 * std::f64::consts::PI).ln()
 }
 
+/// CRPS of the empirical distribution of `sorted` (ascending samples) at the outcome `y`:
+/// E|X - y| - E|X - X'| / 2 over the samples, with E|X - X'| from the order statistics
+/// (2 / n^2) sum_i (2 i - n - 1) x_(i). For one sample it is the absolute error, so a point
+/// forecast's CRPS is its MAE.
+pub fn crps_sorted(sorted: &[f64], y: f64) -> f64 {
+    let n = sorted.len() as f64;
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let to_truth = sorted.iter().map(|x| (x - y).abs()).sum::<f64>() / n;
+    let spread = sorted
+        .iter()
+        .enumerate()
+        .map(|(i, x)| (2.0 * (i + 1) as f64 - n - 1.0) * x)
+        .sum::<f64>()
+        / (n * n);
+    to_truth - spread
+}
+
+/// The `p` quantile of ascending samples, interpolating linearly between order statistics
+/// (NumPy's default, Hyndman and Fan's type 7).
+pub fn quantile_sorted(sorted: &[f64], p: f64) -> f64 {
+    let Some(last) = sorted.len().checked_sub(1) else {
+        return f64::NAN;
+    };
+    let h = last as f64 * p.clamp(0.0, 1.0);
+    let lo = h.floor() as usize;
+    let hi = (lo + 1).min(last);
+    sorted[lo] + (h - lo as f64) * (sorted[hi] - sorted[lo])
+}
+
 /// Multi-class Brier score of one prediction: sum over classes of (w - 1[true])^2.
 pub fn brier(w: &[f64], truth: usize) -> f64 {
     w.iter()
@@ -316,5 +347,55 @@ mod tests {
         assert_eq!(b.mae(0), Some(2.0));
         assert_eq!(b.bias(0), Some(-1.0));
         assert_eq!(b.mae(1), Some(0.5));
+    }
+
+    #[test]
+    fn crps_by_hand_and_against_the_gaussian_closed_form() {
+        // One sample: the absolute error.
+        assert_eq!(crps_sorted(&[2.0], 5.0), 3.0);
+        // Two samples at 0 and 1, outcome 0: the step CDF is 1/2 on [0, 1), so the integral of
+        // (F - 1[x >= 0])^2 is 1/4.
+        assert!((crps_sorted(&[0.0, 1.0], 0.0) - 0.25).abs() < 1e-12);
+        // Outcome in the middle: integral of (1/2)^2 over [0, 1] = 1/4 as well.
+        assert!((crps_sorted(&[0.0, 1.0], 0.5) - 0.25).abs() < 1e-12);
+        // N(mu, s) at many quantiles against the closed form
+        // s (z (2 Phi(z) - 1) + 2 phi(z) - 1 / sqrt(pi)) at z = (y - mu) / s.
+        let n = 20_000;
+        let (mu, sd) = (1.0, 2.0);
+        let normal_quantile = |p: f64| {
+            // Bisection on the CDF (erf from libm), enough for 1e-9.
+            let (mut a, mut b) = (-10.0f64, 10.0f64);
+            for _ in 0..80 {
+                let m = 0.5 * (a + b);
+                if 0.5 * (1.0 + libm::erf(m / 2f64.sqrt())) < p {
+                    a = m
+                } else {
+                    b = m
+                }
+            }
+            0.5 * (a + b)
+        };
+        let xs: Vec<f64> = (0..n)
+            .map(|i| mu + sd * normal_quantile((i as f64 + 0.5) / n as f64))
+            .collect();
+        for y in [1.0, 2.5, -3.0] {
+            let z = (y - mu) / sd;
+            let phi = (-0.5 * z * z).exp() / (2.0 * std::f64::consts::PI).sqrt();
+            let cdf = 0.5 * (1.0 + libm::erf(z / 2f64.sqrt()));
+            let want = sd * (z * (2.0 * cdf - 1.0) + 2.0 * phi - 1.0 / std::f64::consts::PI.sqrt());
+            let got = crps_sorted(&xs, y);
+            assert!((got - want).abs() < 1e-3, "y {y}: {got} vs {want}");
+        }
+    }
+
+    #[test]
+    fn quantiles_by_hand() {
+        let xs = [1.0, 2.0, 3.0, 4.0, 5.0];
+        assert_eq!(quantile_sorted(&xs, 0.5), 3.0);
+        // h = 4 * 0.05 = 0.2: 1 + 0.2 * (2 - 1).
+        assert!((quantile_sorted(&xs, 0.05) - 1.2).abs() < 1e-12);
+        assert!((quantile_sorted(&xs, 0.95) - 4.8).abs() < 1e-12);
+        assert_eq!(quantile_sorted(&[7.0], 0.9), 7.0);
+        assert!(quantile_sorted(&[], 0.5).is_nan());
     }
 }

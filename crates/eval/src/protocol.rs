@@ -4,7 +4,7 @@
 //! over the frames under the calibration that did not see their fold, and the predictors
 //! (ours, with per-fold calibrations) set up for the cases.
 
-use crate::{HORIZONS, PlannerBalance, Row, SplitFilter};
+use crate::{HORIZONS, PlannerBalance, Row, SplitFilter, full_horizon};
 use rayon::prelude::*;
 use scenecast_core::areas::{Agent, MotionModel, N_AREAS};
 use scenecast_core::error::{Error, Result};
@@ -26,6 +26,8 @@ use std::sync::Arc;
 
 /// One prediction start.
 pub(crate) struct Case {
+    /// Stem of its source file.
+    pub(crate) source: String,
     pub(crate) row: Row,
     pub(crate) horizon: usize,
     pub(crate) steps: usize,
@@ -34,6 +36,9 @@ pub(crate) struct Case {
     pub(crate) truth_pred: Vec<[f64; 3]>,
     /// The reference's, when it is a real vehicle seen at every step.
     pub(crate) truth_ref: Option<Vec<[f64; 3]>>,
+    /// P's (x, y) at steps 1..=[`full_horizon::STEPS`] whatever happens after the crossing, where
+    /// its track has them.
+    pub(crate) truth_full: Vec<Option<[f64; 2]>>,
 }
 
 /// An event's SIMP rows, and its cases with the index of their row.
@@ -64,6 +69,13 @@ pub(crate) fn bad_data(path: &str, reason: String) -> Error {
 pub(crate) fn future(traffic: &Traffic, a: &Agent, f: i64, n: usize) -> Option<Vec<[f64; 3]>> {
     (1..=n as i64)
         .map(|k| events::agent_at(traffic, a, f, f + k).map(|s| [s.x, s.y, s.v]))
+        .collect()
+}
+
+/// P's smoothed (x, y) at frames f+1..=f+n, each where the track has it.
+fn future_each(traffic: &Traffic, a: &Agent, f: i64, n: usize) -> Vec<Option<[f64; 2]>> {
+    (1..=n as i64)
+        .map(|k| events::agent_at(traffic, a, f, f + k).map(|s| [s.x, s.y]))
         .collect()
 }
 
@@ -274,13 +286,16 @@ fn label_event(traffic: &Traffic, source: &str, ev: &Event) -> EventLabels {
             MotionModel::Pass | MotionModel::PassNoTime => Row::Pass,
             MotionModel::Keep => Row::Keep,
         };
+        let truth_full = future_each(traffic, &Agent::of(&lab.pred), f, full_horizon::STEPS);
         let case = Case {
+            source: source_stem(source),
             row,
             horizon: hi,
             steps,
             lab,
             truth_pred,
             truth_ref,
+            truth_full,
         };
         cases.push((rows.len() - 1, case));
     }

@@ -122,6 +122,7 @@ pub fn markdown(r: &Report, scene_files: &[(String, String)]) -> String {
         .collect::<Vec<_>>()
         .join(" | ");
     header(&mut s, r);
+    full_horizon_section(&mut s, r);
     table_one(&mut s, r, &hz);
     verdict_section(&mut s, r, &hz);
     baselines_section(&mut s, r, &hz);
@@ -132,6 +133,102 @@ pub fn markdown(r: &Report, scene_files: &[(String, String)]) -> String {
     simp_ttlc_and_final_check(&mut s, &r.simp);
     figures_section(&mut s, r, scene_files);
     s
+}
+
+/// The served mixture over the whole horizon: skill and coverage at a glance, then every number.
+fn full_horizon_section(s: &mut String, r: &Report) {
+    let f = &r.full_horizon;
+    let pct = (f.interval * 100.0).round();
+    let _ = writeln!(
+        s,
+        "## The whole horizon: the served mixture as a distribution
+"
+    );
+    let refused: u64 = f.refused.values().sum();
+    let _ = writeln!(
+        s,
+        "Every case posted as a planner posts it: the causal scene, P the one target, {} samples, \
+         a 4 s horizon, validated as the server validates a request; every area's samples, \
+         allocated by SIMP's weights, scored against the recorded (smoothed) truth at {} s after \
+         the start, past the crossing too. Per axis: the CRPS of the samples' empirical \
+         distribution, the coverage and width of its central {pct} % interval, the MAE of the \
+         samples' mean; beside them the MAE (a point forecast's CRPS) of constant velocity (CV), \
+         CV with no lateral speed, constant acceleration (CA) and an IDM follower of the observed \
+         leader, all from the same causal state. Skill = CRPS / the best of those four: below 1 \
+         the distribution is worth more than the best one-line extrapolation. Lateral is x, \
+         longitudinal y (m). SIMP's reliability: expected calibration error {:.3} (the table \
+         under \"Upper module\" and `calibration.svg`).{}\n",
+        f.samples,
+        f.times_s
+            .iter()
+            .map(|t| t.to_string())
+            .collect::<Vec<_>>()
+            .join(", "),
+        r.simp.ece,
+        if refused > 0 {
+            format!(
+                " The service refused {refused} case(s), which are in no group: {}.",
+                f.refused
+                    .iter()
+                    .map(|(why, n)| format!("{n} x {why}"))
+                    .collect::<Vec<_>>()
+                    .join("; ")
+            )
+        } else {
+            String::new()
+        }
+    );
+    let times = f
+        .times_s
+        .iter()
+        .map(|t| format!("{t} s"))
+        .collect::<Vec<_>>()
+        .join(" | ");
+    let rule = "|---".repeat(f.times_s.len() + 2) + "|";
+    for (axis, name) in [(0, "lateral"), (1, "longitudinal")] {
+        let _ = writeln!(
+            s,
+            "**Skill and {pct} % coverage, {name}** (each cell: skill / coverage)\n\n| group | cases | {times} |\n{rule}"
+        );
+        for g in &f.groups {
+            let cells = g
+                .times
+                .iter()
+                .map(|t| format!("{} / {}", f2(t[axis].skill()), f2(t[axis].coverage())))
+                .collect::<Vec<_>>()
+                .join(" | ");
+            let _ = writeln!(s, "| {} | {} | {cells} |", g.label, g.cases);
+        }
+        s.push('\n');
+    }
+    for (axis, name) in [(0, "lateral"), (1, "longitudinal")] {
+        let forecasts = crate::full_horizon::PointForecast::ALL;
+        let _ = writeln!(
+            s,
+            "**Every number, {name}** (m; n: cases with a truth at that time)\n\n| group | t | n | CRPS | MAE of the mean | coverage | width | {} | best | skill |\n{}",
+            forecasts.map(|p| p.short()).join(" | "),
+            "|---".repeat(10 + forecasts.len()) + "|"
+        );
+        for g in &f.groups {
+            for (t, sc) in f.times_s.iter().zip(&g.times) {
+                let a = &sc[axis];
+                let _ = writeln!(
+                    s,
+                    "| {} | {t} s | {} | {} | {} | {} | {} | {} | {} | {} |",
+                    g.label,
+                    a.n,
+                    f3(a.crps()),
+                    f3(a.mean_mae()),
+                    f3(a.coverage()),
+                    f2(a.width()),
+                    forecasts.map(|p| f3(a.forecast_mae(p))).join(" | "),
+                    a.best_forecast().map_or("-", |b| b.0.short()),
+                    f2(a.skill()),
+                );
+            }
+        }
+        s.push('\n');
+    }
 }
 
 /// Title, provenance and the protocol.

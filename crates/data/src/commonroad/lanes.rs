@@ -89,6 +89,10 @@ impl RoadFrame {
             median_of(&|lane, left| lane == n_lanes && !left)
                 .ok_or_else(|| format!("lane {n_lanes} has no right bound"))?,
         );
+        // To 0.1 mm: the medians carry float noise (a left edge at 1e-15 m) and no map is finer.
+        for m in &mut markings {
+            *m = (*m * 1e4).round() / 1e4;
+        }
         if markings.windows(2).any(|w| w[1] <= w[0]) {
             return Err(format!(
                 "the median lane markings are not increasing from the left: {markings:?}"

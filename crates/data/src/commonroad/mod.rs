@@ -264,7 +264,8 @@ fn convert_group(windows: &[Window], g: &Group) -> Result<Converted> {
         .unwrap_or(first);
     let frame = RoadFrame::new(&map_source.lanelets)
         .map_err(|reason| bad(&map_source.path, 0, "lanelet", reason))?;
-    let vehicles = stitch::vehicles(windows, g);
+    let mut vehicles = stitch::vehicles(windows, g);
+    let trimmed: usize = vehicles.iter_mut().map(trim_ends).sum();
     let max_dt = g.windows.iter().map(|&w| windows[w].dt).fold(DT, f64::max);
     let tracks: Vec<Track> = vehicles
         .iter()
@@ -303,6 +304,13 @@ fn convert_group(windows: &[Window], g: &Group) -> Result<Converted> {
              another window"
         ));
     }
+    if trimmed > 0 {
+        notes.push(format!(
+            "{name}: {trimmed} state(s) at the ends of tracks dropped, their step to the next \
+             disagreeing with the recorded speed by more than {:.0} %",
+            END_DISAGREEMENT * 100.0
+        ));
+    }
     let length_m = frame.lanes.iter().map(|l| l.to_m).fold(0.0, f64::max);
     let windows_dt: Vec<f64> = g.windows.iter().map(|&w| windows[w].dt).collect();
     let road = serde_json::json!({
@@ -335,6 +343,40 @@ fn convert_group(windows: &[Window], g: &Group) -> Result<Converted> {
         road,
         notes,
     })
+}
+
+/// A track's first or last state whose step to its neighbour disagrees with the recorded speeds
+/// by more than this share is dropped: in highD's windows a vehicle entering the drone's view
+/// has a first state about 2 m behind where its speed puts it (its box cut by the image edge),
+/// which would start every prediction from the track's first frame from a wrong state.
+const END_DISAGREEMENT: f64 = 0.15;
+/// At most this many states are dropped at each end.
+const END_TRIM_MAX: usize = 3;
+
+/// Drops the inconsistent states at both ends of a track; returns how many.
+fn trim_ends(v: &mut Vehicle) -> usize {
+    let consistent = |a: &stitch::Timed, b: &stitch::Timed| {
+        let (Some(va), Some(vb)) = (a.state.velocity, b.state.velocity) else {
+            return true;
+        };
+        let expected = 0.5 * (va + vb) * (b.t - a.t);
+        let moved = (b.state.x - a.state.x).hypot(b.state.y - a.state.y);
+        // Too slow to tell a cut box from position noise.
+        expected < 0.5 || (moved / expected - 1.0).abs() <= END_DISAGREEMENT
+    };
+    let mut dropped = 0;
+    for _ in 0..END_TRIM_MAX {
+        if v.states.len() >= 3 && !consistent(&v.states[0], &v.states[1]) {
+            v.states.remove(0);
+            dropped += 1;
+        }
+        let n = v.states.len();
+        if n >= 3 && !consistent(&v.states[n - 2], &v.states[n - 1]) {
+            v.states.pop();
+            dropped += 1;
+        }
+    }
+    dropped
 }
 
 /// A native sample in the road frame: (time, Local_Y, Local_X, speed, acceleration).
