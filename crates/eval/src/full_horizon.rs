@@ -29,7 +29,7 @@ use std::io::Write;
 /// Times after the prediction start that are scored (s).
 pub const TIMES_S: [f64; 5] = [0.5, 1.0, 2.0, 3.0, 4.0];
 /// Steps of the posted horizon (4 s).
-pub const STEPS: usize = 40;
+pub const STEPS: usize = crate::FULL_HORIZON_STEPS;
 /// Central probability of the interval whose coverage is reported.
 pub const INTERVAL: f64 = 0.9;
 

@@ -54,6 +54,9 @@ use scoring::{baseline_cells, model_cells, served_scores, simp_metrics, tables, 
 /// Prediction horizons of Table I (s).
 pub const HORIZONS: [f64; 6] = [4.0, 3.0, 2.0, 1.5, 1.0, 0.5];
 
+/// Steps of the horizon the full-horizon scores post (4 s), whatever the case's crossing.
+pub const FULL_HORIZON_STEPS: usize = 40;
+
 /// Rows of Table I.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize)]
 #[serde(rename_all = "snake_case")]

@@ -4,7 +4,7 @@
 //! over the frames under the calibration that did not see their fold, and the predictors
 //! (ours, with per-fold calibrations) set up for the cases.
 
-use crate::{HORIZONS, PlannerBalance, Row, SplitFilter, full_horizon};
+use crate::{FULL_HORIZON_STEPS, HORIZONS, PlannerBalance, Row, SplitFilter};
 use rayon::prelude::*;
 use scenecast_core::areas::{Agent, MotionModel, N_AREAS};
 use scenecast_core::error::{Error, Result};
@@ -36,7 +36,7 @@ pub(crate) struct Case {
     pub(crate) truth_pred: Vec<[f64; 3]>,
     /// The reference's, when it is a real vehicle seen at every step.
     pub(crate) truth_ref: Option<Vec<[f64; 3]>>,
-    /// P's (x, y) at steps 1..=[`full_horizon::STEPS`] whatever happens after the crossing, where
+    /// P's (x, y) at steps 1..=[`FULL_HORIZON_STEPS`] whatever happens after the crossing, where
     /// its track has them.
     pub(crate) truth_full: Vec<Option<[f64; 2]>>,
 }
@@ -286,7 +286,7 @@ fn label_event(traffic: &Traffic, source: &str, ev: &Event) -> EventLabels {
             MotionModel::Pass | MotionModel::PassNoTime => Row::Pass,
             MotionModel::Keep => Row::Keep,
         };
-        let truth_full = future_each(traffic, &Agent::of(&lab.pred), f, full_horizon::STEPS);
+        let truth_full = future_each(traffic, &Agent::of(&lab.pred), f, FULL_HORIZON_STEPS);
         let case = Case {
             source: source_stem(source),
             row,
