@@ -518,6 +518,11 @@ components:
           minimum: 0
           maximum: 1
           description: 'How much of the real-road calibration of SIMP''s weights applies to this target: 1 at the speeds it was fitted on, 0 beyond them (the weights are then the network''s own, trained on simulation), between in the fade. Absent when the models carry no calibration.'
+        spread_calibration_strength:
+          type: number
+          minimum: 0
+          maximum: 1
+          description: 'How much of the real-road calibration of the samples'' spread applies to this target (1: in full): each area''s samples of the predicted vehicle are spread around their mean and moved as a whole by a fitted, horizon-dependent width (docs/spread-calibration.md). Absent when the models carry none.'
         state:
           type: object
           additionalProperties: false

@@ -252,8 +252,53 @@ fn calibrate_fits_held_out_folds_that_eval_applies() {
     // The report sets the calibrated SIMP beside the raw one, on the same frames.
     assert_eq!(r["simp_uncalibrated"]["rows"], r["simp"]["rows"]);
 
+    // The spread calibration: fitted by the same folds, on the same data, each fold without its
+    // sources; eval applies them held out and sets the samples as drawn beside.
+    assert!(table.contains("spread calibration, "), "{table}");
+    let sc = &manifest["spread_calibration"];
+    assert_eq!(sc["data_sha256"], c["data_sha256"]);
+    let sfolds = sc["folds"].as_array().unwrap();
+    assert_eq!(sfolds.len(), 3);
+    assert_eq!(sfolds[2]["sources"], serde_json::json!(["fc"]));
+    for axis in ["lateral", "longitudinal"] {
+        assert_eq!(sc["served"][axis].as_array().unwrap().len(), 5);
+    }
+    let fh = &r["full_horizon"];
+    assert!(
+        fh["spread_calibration"]
+            .as_str()
+            .unwrap()
+            .starts_with("held out"),
+        "{}",
+        fh["spread_calibration"]
+    );
+    let raw = fh["uncalibrated"]
+        .as_array()
+        .expect("the samples as drawn beside");
+    let keys = |g: &Value| -> Vec<(String, u64)> {
+        g.as_array()
+            .unwrap()
+            .iter()
+            .map(|g| {
+                (
+                    g["key"].as_str().unwrap().to_string(),
+                    g["cases"].as_u64().unwrap(),
+                )
+            })
+            .collect()
+    };
+    assert_eq!(keys(&fh["groups"]), keys(&Value::Array(raw.clone())));
+
+    // A spread calibration fitted on other folds of the same data than SIMP's: eval refuses.
+    let mut m = manifest.clone();
+    m["spread_calibration"]["folds"][0]["sources"] = serde_json::json!(["fa", "fb"]);
+    std::fs::write(models.join("manifest.json"), m.to_string()).unwrap();
+    let err = eval_with(&prep, &dir.path().join("report3"), &models).unwrap_err();
+    assert!(err.contains("different folds"), "{err}");
+
     // A manifest whose folds leave out a source that the data has: eval refuses.
     let mut m = manifest.clone();
+    m.as_object_mut().unwrap().remove("spread_calibration");
     m["simp_calibration"]["folds"].as_array_mut().unwrap().pop();
     std::fs::write(models.join("manifest.json"), m.to_string()).unwrap();
     let err = eval_with(&prep, &dir.path().join("report2"), &models).unwrap_err();

@@ -625,7 +625,7 @@ fn models_with(edit: impl FnOnce(&mut scenecast::manifest::Manifest)) -> tempfil
 /// A copy of the test models served with calibration `cal`.
 fn models_calibrated(cal: scenecast::simp_calibration::SimpCalibration) -> tempfile::TempDir {
     models_with(|m| {
-        m.simp_calibration = Some(scenecast::simp_calibration::CalibrationSpec {
+        m.simp_calibration = Some(scenecast::manifest::CalibrationSpec {
             fitted_on: "test".into(),
             data_sha256: "none".into(),
             served: cal,
@@ -791,4 +791,104 @@ async fn inputs_outside_the_training_ranges_are_flagged_and_counted() {
         value("scenecast_out_of_distribution_inputs_total{feature=\"ego_speed\"}"),
         1.0
     );
+}
+
+/// The manifest's spread calibration widens what is served: each area's samples of P spread
+/// around the same mean by the knot's factor, moved as a whole by its width, the same for a
+/// seed; the target says it applied, and the summaries agree with the widened samples.
+#[tokio::test]
+async fn the_manifest_spread_calibration_widens_every_area_around_its_mean() {
+    use scenecast::spread_calibration::{Knot, SpreadCalibration};
+    let scaled = |scale: f64, sigma: f64| {
+        models_with(move |m| {
+            let k = Knot { scale, sigma };
+            m.spread_calibration = Some(scenecast::manifest::CalibrationSpec {
+                fitted_on: "test".into(),
+                data_sha256: "none".into(),
+                served: SpreadCalibration {
+                    lateral: vec![k; 5],
+                    longitudinal: vec![k; 5],
+                },
+                folds: vec![],
+            })
+        })
+    };
+    let wide = scaled(3.0, 0.0);
+    let body = request(json!([1]), 64, 5);
+    let plain = InProcess::start();
+    let s = InProcess::start_with(|a| a.models = wide.path().to_path_buf());
+    let (_, raw) = plain.post(&body).await;
+    let (status, cal) = s.post(&body).await;
+    assert_eq!(status, 200, "{cal}");
+    assert!(
+        raw["predictions"][0]
+            .get("spread_calibration_strength")
+            .is_none()
+    );
+    assert_eq!(cal["predictions"][0]["spread_calibration_strength"], 1.0);
+    // Per area and step from 0.5 s: the same mean, three times the spread.
+    let stats = |r: &Value, a: usize, k: usize, f: &str| -> (f64, f64) {
+        let xs: Vec<f64> = r["predictions"][0]["areas"][a]["samples"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|s| s["pred"][f][k].as_f64().unwrap())
+            .collect();
+        let m = xs.iter().sum::<f64>() / xs.len() as f64;
+        let sd = (xs.iter().map(|x| (x - m).powi(2)).sum::<f64>() / xs.len() as f64).sqrt();
+        (m, sd)
+    };
+    let mut checked = 0;
+    for a in 0..5 {
+        if raw["predictions"][0]["areas"][a]["n_samples"]
+            .as_u64()
+            .unwrap_or(0)
+            < 2
+        {
+            continue;
+        }
+        for k in [4, 19, 39] {
+            for f in ["x", "y"] {
+                let ((m0, s0), (m1, s1)) = (stats(&raw, a, k, f), stats(&cal, a, k, f));
+                assert!(
+                    (m0 - m1).abs() < 1e-3,
+                    "area {a} step {k} {f}: mean {m0} -> {m1}"
+                );
+                assert!(
+                    (s1 - 3.0 * s0).abs() < 1e-3 + 1e-3 * s0,
+                    "area {a} step {k} {f}: sd {s0} -> {s1}"
+                );
+                checked += 1;
+            }
+            // The summary is the widened samples' own.
+            let summary = &cal["predictions"][0]["areas"][a]["summary"];
+            let var_x = summary["cov"][k][0].as_f64().unwrap();
+            assert!((var_x.sqrt() - stats(&cal, a, k, "x").1).abs() < 1e-3);
+        }
+    }
+    assert!(checked > 0);
+    // A width moves each sample as a whole; the same seed gives the same answer.
+    let shifted = scaled(1.0, 0.5);
+    let s = InProcess::start_with(|a| a.models = shifted.path().to_path_buf());
+    let (_, one) = s.post(&body).await;
+    let (_, two) = s.post(&body).await;
+    assert_eq!(strip_timing(one.clone()), strip_timing(two));
+    let area = (0..5)
+        .find(|&a| {
+            raw["predictions"][0]["areas"][a]["n_samples"]
+                .as_u64()
+                .unwrap_or(0)
+                > 0
+        })
+        .unwrap();
+    let sample = |r: &Value, k: usize| {
+        r["predictions"][0]["areas"][area]["samples"][0]["pred"]["x"][k]
+            .as_f64()
+            .unwrap()
+    };
+    let (d10, d30) = (
+        sample(&one, 9) - sample(&raw, 9),
+        sample(&one, 29) - sample(&raw, 29),
+    );
+    assert!(d10.abs() > 1e-4 && (d10 - d30).abs() < 1e-4, "{d10} {d30}");
 }

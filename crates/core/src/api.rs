@@ -664,6 +664,10 @@ pub struct TargetPrediction {
     /// fade. Absent when the models carry no calibration.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub calibration_strength: Option<f64>,
+    /// How much of the real-road calibration of the samples' spread applies here (1: in full;
+    /// docs/spread-calibration.md). Absent when the models carry none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub spread_calibration_strength: Option<f64>,
     /// The state the prediction starts from, when the tracker estimated it from a history.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub state: Option<TrackedState>,

@@ -6,7 +6,8 @@
 //! `scene` (validated snapshot) -> `areas` (insertion areas, reference vehicles) ->
 //! `features` (SIMP input, CVAE conditions; shared with dataset preparation) -> `simp` (area
 //! weights and GMMs, via `gmm`, calibrated by `simp_calibration`) -> `sampler` (Algorithm 1
-//! over the `cvae` decoders, with `kinematics`) -> `api` (response), orchestrated by
+//! over the `cvae` decoders, with `kinematics`; the samples' spread calibrated by
+//! `spread_calibration`) -> `api` (response), orchestrated by
 //! `predictor`. A planner's questions ride on the same flow: `ego_plan` (the ego's candidate
 //! plans, which the sampler follows for the ego), `what_if` (forced models, fixed T, chosen
 //! areas or weights) and `ekf` (a vehicle's history -> its state, the data path's forward
@@ -35,6 +36,7 @@ pub mod sampler;
 pub mod scene;
 pub mod simp;
 pub mod simp_calibration;
+pub mod spread_calibration;
 pub mod what_if;
 
 pub use error::{Error, Result};

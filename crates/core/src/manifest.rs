@@ -7,7 +7,8 @@ use crate::areas::MotionModel;
 use crate::error::{Error, Result};
 use crate::features::{self, SCHEMA_VERSION, SIMP_FEATURES, StateLayout};
 use crate::out_of_distribution::TrainingRanges;
-use crate::simp_calibration::CalibrationSpec;
+use crate::simp_calibration::SimpCalibration;
+use crate::spread_calibration::SpreadCalibration;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -73,7 +74,11 @@ pub struct Manifest {
     /// Post-hoc calibration of SIMP fitted on real data (`scenecast calibrate`); none means
     /// the identity.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub simp_calibration: Option<CalibrationSpec>,
+    pub simp_calibration: Option<CalibrationSpec<SimpCalibration>>,
+    /// Post-hoc calibration of the samples' spread fitted on real data (`scenecast calibrate`);
+    /// none means the samples as drawn.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub spread_calibration: Option<CalibrationSpec<SpreadCalibration>>,
     /// Decoders trained with real rows, one set per fold of that real data, each without its
     /// fold's windows: the evaluation rolls out every real window with the set that did not
     /// see it. The service serves `decoders` (trained on every fold) and never loads these.
@@ -129,6 +134,12 @@ impl Manifest {
                     .map_err(|e| Error::Model(format!("simp_calibration: {e}")))?;
             }
         }
+        if let Some(c) = &self.spread_calibration {
+            for cal in std::iter::once(&c.served).chain(c.folds.iter().map(|f| &f.calibration)) {
+                cal.check()
+                    .map_err(|e| Error::Model(format!("spread_calibration: {e}")))?;
+            }
+        }
         for fold in self.decoder_folds.iter().flat_map(|f| &f.folds) {
             for m in MotionModel::ALL {
                 if let Some(d) = fold.decoders.get(m.name()) {
@@ -161,6 +172,39 @@ impl Manifest {
     }
 }
 
+/// A calibration fitted on real data by folds (`simp_calibration`, `spread_calibration`): the
+/// served fit and one per fold.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CalibrationSpec<C> {
+    /// How it was fitted (data, folds, method), for the reader.
+    pub fitted_on: String,
+    /// SHA-256 of the prepared data it was fitted on (`summary.json`'s `data_sha256`).
+    pub data_sha256: String,
+    /// The calibration the service applies, fitted on every fold.
+    pub served: C,
+    /// One calibration per fold, fitted on the other folds: the evaluation applies each to its
+    /// own fold's sources only, so that no reported real number comes from data it was fitted on.
+    pub folds: Vec<FoldCalibration<C>>,
+}
+
+/// A fold of a k-fold fit.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FoldCalibration<C> {
+    /// File stems of the fold's sources (the real windows), e.g. `USA_US101-3_1_T-1`.
+    pub sources: Vec<String>,
+    /// Fitted on every other fold.
+    pub calibration: C,
+}
+
+impl<C> CalibrationSpec<C> {
+    /// The fold holding source `stem`, if any fold does.
+    pub fn fold_of(&self, stem: &str) -> Option<usize> {
+        self.folds
+            .iter()
+            .position(|f| f.sources.iter().any(|s| s == stem))
+    }
+}
+
 /// The k-fold decoder sets of a manifest (`decoder_folds`).
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct DecoderFolds {
@@ -182,6 +226,10 @@ pub struct DecoderFold {
     /// The given-T decoders' counterparts.
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub given_t_decoders: BTreeMap<String, DecoderSpec>,
+    /// Anything else the trainer records per fold (its held-out losses), kept when a command
+    /// rewrites the manifest.
+    #[serde(default, flatten)]
+    pub extra: BTreeMap<String, serde_json::Value>,
 }
 
 /// Checks one decoder entry: its layout and condition names are this build's.

@@ -10,6 +10,7 @@ use crate::manifest::{DecoderSpec, Manifest, SimpSpec};
 use crate::net::NetLoader;
 use crate::simp::Simp;
 use crate::simp_calibration::SimpCalibration;
+use crate::spread_calibration::SpreadCalibration;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -29,6 +30,8 @@ pub struct ModelSet {
     pub paper_decoders: BTreeMap<MotionModel, Decoder>,
     /// Yield and pass decoders for a given T, if the directory has them.
     pub given_t_decoders: BTreeMap<MotionModel, Decoder>,
+    /// The samples' spread calibration, if the manifest has one (the served fit).
+    pub spread: Option<SpreadCalibration>,
 }
 
 impl ModelSet {
@@ -46,6 +49,10 @@ impl ModelSet {
         let decoders = load(&manifest.decoders)?;
         let paper_decoders = load(&manifest.paper_decoders)?;
         let given_t_decoders = load(&manifest.given_t_decoders)?;
+        let spread = manifest
+            .spread_calibration
+            .as_ref()
+            .map(|c| c.served.clone());
         Ok(ModelSet {
             manifest,
             dir: dir.to_path_buf(),
@@ -53,6 +60,7 @@ impl ModelSet {
             decoders,
             paper_decoders,
             given_t_decoders,
+            spread,
         })
     }
 
@@ -80,6 +88,7 @@ impl ModelSet {
             paper_decoders: BTreeMap::new(),
             given_t_decoders: BTreeMap::new(),
             simp_calibration: None,
+            spread_calibration: None,
             decoder_folds: None,
             training_ranges: None,
             extra: BTreeMap::new(),
@@ -91,6 +100,7 @@ impl ModelSet {
             decoders,
             paper_decoders: BTreeMap::new(),
             given_t_decoders: BTreeMap::new(),
+            spread: None,
         }
     }
 
@@ -111,6 +121,14 @@ impl ModelSet {
                 })
             })
             .collect()
+    }
+
+    /// The same models with the samples' spread under another calibration (none: as drawn).
+    pub fn with_spread_calibration(&self, spread: Option<SpreadCalibration>) -> ModelSet {
+        ModelSet {
+            spread,
+            ..self.clone()
+        }
     }
 
     /// The same models with SIMP served under another calibration.

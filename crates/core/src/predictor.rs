@@ -58,6 +58,8 @@ struct TargetPlan {
     /// Whether the ego takes part in each area (reference or observed vehicle).
     ego_in: [bool; N_AREAS],
     state: Option<TrackedState>,
+    /// How much of the spread calibration applies (none without one).
+    spread_strength: Option<f64>,
 }
 
 /// One sampling task: (prediction set, target, area). Set 0 is the prediction without a plan,
@@ -155,6 +157,8 @@ impl Predictor {
                         lateral_velocity: p.lateral_velocity,
                         acceleration: p.acceleration,
                     }),
+                    // Fitted at every speed of its windows and applied in full (for now).
+                    spread_strength: self.models.spread.as_ref().map(|_| 1.0),
                 }
             })
             .collect();
@@ -250,12 +254,18 @@ impl Predictor {
                 }
             })
             .collect();
-        Ok(
-            sampler::sample_group(&group_tasks, decoders, &req.sampler, cancel)?
-                .iter()
-                .map(|s| sampled_area(Some(s), &req.output))
-                .collect(),
-        )
+        let mut sampled = sampler::sample_group(&group_tasks, decoders, &req.sampler, cancel)?;
+        if let Some(spread) = &self.models.spread {
+            // Each (target, area) from a stream of its own, as its samples are: the same in
+            // every prediction set and on any worker.
+            for (s, &(_, t, a)) in sampled.iter_mut().zip(group) {
+                spread.apply(&mut s.samples, sampler::task_seed(req.seed, t, a));
+            }
+        }
+        Ok(sampled
+            .iter()
+            .map(|s| sampled_area(Some(s), &req.output))
+            .collect())
     }
 }
 
@@ -446,6 +456,7 @@ fn target_predictions(
             redraws,
             out_of_distribution: ood.clone(),
             calibration_strength: plan.simp.calibration_strength,
+            spread_calibration_strength: plan.spread_strength,
             state: plan.state,
         });
     }

@@ -184,38 +184,6 @@ impl Default for SimpCalibration {
     }
 }
 
-/// The manifest's `simp_calibration` entry.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct CalibrationSpec {
-    /// How it was fitted (data, folds, method), for the reader.
-    pub fitted_on: String,
-    /// SHA-256 of the prepared data it was fitted on (`summary.json`'s `data_sha256`).
-    pub data_sha256: String,
-    /// The calibration the service applies, fitted on every fold.
-    pub served: SimpCalibration,
-    /// One calibration per fold, fitted on the other folds: the evaluation applies each to its
-    /// own fold's sources only, so that no reported real number comes from data it was fitted on.
-    pub folds: Vec<FoldCalibration>,
-}
-
-/// A fold of the k-fold fit.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct FoldCalibration {
-    /// File stems of the fold's sources (the real windows), e.g. `USA_US101-3_1_T-1`.
-    pub sources: Vec<String>,
-    /// Fitted on every other fold.
-    pub calibration: SimpCalibration,
-}
-
-impl CalibrationSpec {
-    /// The fold holding source `stem`, if any fold does.
-    pub fn fold_of(&self, stem: &str) -> Option<usize> {
-        self.folds
-            .iter()
-            .position(|f| f.sources.iter().any(|s| s == stem))
-    }
-}
-
 /// SIMP's output for one target before calibration: its input, the weight logits and
 /// per-area GMMs.
 #[derive(Debug, Clone)]

@@ -8,12 +8,11 @@
 use super::{LabelledData, SimpMetrics, SimpRow, SplitFilter, label_prepared, simp_metrics};
 use rayon::prelude::*;
 use scenecast_core::error::{Error, Result};
+use scenecast_core::manifest::{CalibrationSpec, FoldCalibration};
 use scenecast_core::models::ModelSet;
 use scenecast_core::sampler::SamplerOptions;
 use scenecast_core::simp::SimpOutput;
-use scenecast_core::simp_calibration::{
-    self, CalibrationSpec, FitRow, FoldCalibration, SimpCalibration,
-};
+use scenecast_core::simp_calibration::{self, FitRow, SimpCalibration};
 use scenecast_data::progress::Progress;
 use serde::Deserialize;
 use std::collections::BTreeSet;
@@ -52,7 +51,7 @@ impl Folds {
         Ok(folds)
     }
 
-    fn fold_of(&self, stem: &str) -> Option<usize> {
+    pub(crate) fn fold_of(&self, stem: &str) -> Option<usize> {
         self.folds.iter().position(|f| f.iter().any(|s| s == stem))
     }
 
@@ -75,7 +74,7 @@ impl Folds {
 #[derive(Debug, Clone)]
 pub struct CalibrationRun {
     /// The manifest entry: the served fit and one fit per fold.
-    pub spec: CalibrationSpec,
+    pub spec: CalibrationSpec<SimpCalibration>,
     /// SIMP uncalibrated, every frame.
     pub raw: SimpMetrics,
     /// SIMP with each frame's held-out calibration.

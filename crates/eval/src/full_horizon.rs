@@ -14,10 +14,10 @@
 
 use crate::baselines::{self, Baseline, Idm, Leader};
 use crate::metrics::{crps_sorted, quantile_sorted};
-use crate::protocol::{Case, Predictors};
+use crate::protocol::{Case, Predictors, ServiceKey};
 use crate::scoring::start_of;
 use crate::{EvalOptions, HORIZONS, Row};
-use scenecast_core::api::{Field, OutputOptions, PredictRequest, RequestLimits};
+use scenecast_core::api::{Field, OutputOptions, PredictRequest, PredictResponse, RequestLimits};
 use scenecast_core::areas::{Agent, N_AREAS};
 use scenecast_core::error::{Error, Result};
 use scenecast_core::sampler::{self, DT};
@@ -227,6 +227,10 @@ pub struct FullHorizon {
     /// Cases the service refused (a 4xx), by the error's message, with their count; they are
     /// in no group.
     pub refused: BTreeMap<String, u64>,
+    /// What the spread calibration applied to the samples (`none` without one).
+    pub spread_calibration: String,
+    /// The same groups with the samples as drawn, when a spread calibration applied.
+    pub uncalibrated: Option<Vec<GroupScores>>,
 }
 
 /// Key and label of a case's lane-change or keep group.
@@ -319,13 +323,86 @@ fn score_case(c: &Case, paths: &[(Vec<f32>, Vec<f32>)]) -> Vec<Option<[AxisScore
         .collect()
 }
 
+/// Per group key: (label, cases, per time [lateral, longitudinal]).
+type Accumulated = BTreeMap<String, (String, u64, Vec<[AxisScores; 2]>)>;
+
+/// Adds one case's scores to its group and to `all`.
+fn accumulate(
+    groups: &mut Accumulated,
+    key: &str,
+    label: &str,
+    scores: &[Option<[AxisScores; 2]>],
+) {
+    for k in [key, "all"] {
+        let label = if k == "all" { "all" } else { label };
+        let g = groups.entry(k.to_string()).or_insert_with(|| {
+            (
+                label.to_string(),
+                0,
+                vec![[AxisScores::default(); 2]; TIMES_S.len()],
+            )
+        });
+        g.1 += 1;
+        for (acc, s) in g.2.iter_mut().zip(scores) {
+            if let Some(s) = s {
+                acc[0].merge(&s[0]);
+                acc[1].merge(&s[1]);
+            }
+        }
+    }
+}
+
+/// The groups in table order: the lane changes by horizon (longest first), keep, all.
+fn in_order(mut groups: Accumulated) -> Vec<GroupScores> {
+    let mut order: Vec<String> = HORIZONS
+        .iter()
+        .map(|h| format!("lane_change_{}s", h.to_string().replace('.', "_")))
+        .collect();
+    order.extend(["keep".to_string(), "all".to_string()]);
+    order
+        .into_iter()
+        .filter_map(|k| {
+            let (label, cases, times) = groups.remove(&k)?;
+            Some(GroupScores {
+                key: k,
+                label,
+                cases,
+                times,
+            })
+        })
+        .collect()
+}
+
+/// Samples of P: per sample its x and y per step.
+pub(crate) type Paths = Vec<(Vec<f32>, Vec<f32>)>;
+
+/// Every area's samples of the one target of a response: (area index, its samples).
+pub(crate) fn area_samples(resp: &PredictResponse) -> Vec<(usize, Paths)> {
+    resp.predictions
+        .iter()
+        .flat_map(|t| &t.areas)
+        .filter_map(|a| {
+            let paths: Paths = a
+                .samples
+                .iter()
+                .flatten()
+                .filter_map(|s| Some((s.pred.x.clone()?, s.pred.y.clone()?)))
+                .collect();
+            (!paths.is_empty()).then(|| (a.area as usize - 1, paths))
+        })
+        .collect()
+}
+
 /// Posts every case to the service (each with the predictor of its fold) and scores the
-/// mixture; with [`EvalOptions::requests_out`], writes one JSON line per case (its body, group,
-/// fold and truth) for posting the same cases over HTTP (`scripts/eval-over-http`).
+/// mixture, and with `uncalibrated` the same cases with the samples as drawn; with
+/// [`EvalOptions::requests_out`], writes one JSON line per case (its body, group, fold and
+/// truth) for posting the same cases over HTTP (`scripts/eval-over-http`).
 pub(crate) fn full_horizon(
     predictors: &Predictors,
+    uncalibrated: Option<&Predictors>,
+    spread_calibration: &str,
     cases: &[Case],
-    case_fold: &[Option<usize>],
+    case_key: &[ServiceKey],
     opts: &EvalOptions,
 ) -> Result<FullHorizon> {
     let mut requests = match &opts.requests_out {
@@ -336,7 +413,8 @@ pub(crate) fn full_horizon(
         None => None,
     };
     let limits = RequestLimits::default();
-    let mut groups: BTreeMap<String, (String, u64, Vec<[AxisScores; 2]>)> = BTreeMap::new();
+    let mut groups = Accumulated::new();
+    let mut raw_groups = Accumulated::new();
     let mut refused: BTreeMap<String, u64> = BTreeMap::new();
     let progress = Progress::new("full horizon", cases.len() as u64);
     for (i, c) in cases.iter().enumerate() {
@@ -349,7 +427,8 @@ pub(crate) fn full_horizon(
                 "case": i,
                 "source": c.source,
                 "group": key,
-                "fold": case_fold[i],
+                "fold": case_key[i].0,
+                "spread_fold": case_key[i].1,
                 "body": body,
                 "truth": c.truth_full,
             });
@@ -362,60 +441,32 @@ pub(crate) fn full_horizon(
                 continue;
             }
         };
-        let resp = predictors.of(case_fold[i]).predict(&valid)?;
-        let paths: Vec<(Vec<f32>, Vec<f32>)> = resp
-            .predictions
-            .iter()
-            .flat_map(|t| &t.areas)
-            .flat_map(|a| a.samples.iter().flatten())
-            .filter_map(|s| Some((s.pred.x.clone()?, s.pred.y.clone()?)))
-            .collect();
-        let scores = score_case(c, &paths);
-        for k in [key, "all".to_string()] {
-            let label = if k == "all" {
-                "all".into()
-            } else {
-                label.clone()
-            };
-            let g = groups
-                .entry(k)
-                .or_insert_with(|| (label, 0, vec![[AxisScores::default(); 2]; TIMES_S.len()]));
-            g.1 += 1;
-            for (acc, s) in g.2.iter_mut().zip(&scores) {
-                if let Some(s) = s {
-                    acc[0].merge(&s[0]);
-                    acc[1].merge(&s[1]);
-                }
-            }
+        let paths = |p: &Predictors| -> Result<Paths> {
+            let resp = p.of(case_key[i]).predict(&valid)?;
+            Ok(area_samples(&resp).into_iter().flat_map(|a| a.1).collect())
+        };
+        accumulate(
+            &mut groups,
+            &key,
+            &label,
+            &score_case(c, &paths(predictors)?),
+        );
+        if let Some(raw) = uncalibrated {
+            accumulate(&mut raw_groups, &key, &label, &score_case(c, &paths(raw)?));
         }
     }
     progress.finish();
     if let Some((path, mut w)) = requests {
         w.flush().map_err(|e| Error::io(path, e))?;
     }
-    // Table order: the lane changes by horizon (longest first), keep, all.
-    let mut order: Vec<String> = HORIZONS
-        .iter()
-        .map(|h| format!("lane_change_{}s", h.to_string().replace('.', "_")))
-        .collect();
-    order.extend(["keep".to_string(), "all".to_string()]);
     Ok(FullHorizon {
         samples: opts.full_samples,
         times_s: TIMES_S.to_vec(),
         interval: INTERVAL,
-        groups: order
-            .into_iter()
-            .filter_map(|k| {
-                let (label, cases, times) = groups.remove(&k)?;
-                Some(GroupScores {
-                    key: k,
-                    label,
-                    cases,
-                    times,
-                })
-            })
-            .collect(),
+        groups: in_order(groups),
         refused,
+        spread_calibration: spread_calibration.to_string(),
+        uncalibrated: uncalibrated.map(|_| in_order(raw_groups)),
     })
 }
 

@@ -26,6 +26,7 @@ pub mod plots;
 mod protocol;
 pub mod report;
 mod scoring;
+pub mod spread_calibration;
 
 use metrics::{BinnedError, Calibration, SquaredError};
 use scenecast_core::api::{OutputOptions, ValidRequest};
@@ -46,8 +47,8 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use protocol::{
-    CalibrationUse, Case, DecoderUse, LabelledData, Predictors, SimpRow, count_out_of_distribution,
-    label_prepared, predict_raw_chunked, trained_on, training_prior,
+    CalibrationUse, Case, DecoderUse, LabelledData, Predictors, ServiceKey, SimpRow, SpreadUse,
+    count_out_of_distribution, label_prepared, predict_raw_chunked, trained_on, training_prior,
 };
 use scoring::{baseline_cells, model_cells, served_scores, simp_metrics, tables, verdict};
 
@@ -705,10 +706,35 @@ pub fn evaluate(
             )
         })
         .collect();
-    let predictors = Predictors::new(&models, &calibration, &decoders)?;
-    let served = served_scores(&predictors, &cases, &case_fold, opts)?;
-    let full_horizon = full_horizon::full_horizon(&predictors, &cases, &case_fold, opts)?;
-    let scenes = scene_plots(&predictors, &cases, &case_event, &case_fold, opts)?;
+    let spread = SpreadUse::new(&models, &summary, &calibration)?;
+    let case_key: Vec<ServiceKey> = cases
+        .iter()
+        .zip(&case_fold)
+        .map(|(c, &fold)| Ok((fold, spread.fold_of(&c.source)?)))
+        .collect::<Result<_>>()?;
+    let predictors = Predictors::new(&models, &calibration, &decoders, &spread, &case_key)?;
+    // The samples as drawn beside the calibrated ones, where a calibration applies.
+    let raw_predictors = (spread.served.is_some())
+        .then(|| {
+            Predictors::new(
+                &models,
+                &calibration,
+                &decoders,
+                &SpreadUse::none(),
+                &case_key,
+            )
+        })
+        .transpose()?;
+    let served = served_scores(&predictors, &cases, &case_key, opts)?;
+    let full_horizon = full_horizon::full_horizon(
+        &predictors,
+        raw_predictors.as_ref(),
+        &spread.description,
+        &cases,
+        &case_key,
+        opts,
+    )?;
+    let scenes = scene_plots(&predictors, &cases, &case_event, &case_key, opts)?;
     Ok(Report {
         verdicts,
         title: opts.title.clone(),
@@ -815,7 +841,7 @@ fn scene_plots(
     predictors: &Predictors,
     cases: &[Case],
     case_event: &[usize],
-    case_fold: &[Option<usize>],
+    case_key: &[ServiceKey],
     opts: &EvalOptions,
 ) -> Result<Vec<(String, Vec<ScenePlot>)>> {
     // Events with a 4 s case and a real reference, alternating yield and pass.
@@ -848,7 +874,7 @@ fn scene_plots(
             else {
                 continue;
             };
-            panels.push(scene_plot(predictors.of(case_fold[j]), &cases[j], opts)?);
+            panels.push(scene_plot(predictors.of(case_key[j]), &cases[j], opts)?);
         }
         let c = &cases[i];
         out.push((

@@ -15,6 +15,7 @@ use scenecast_core::out_of_distribution::TrainingRanges;
 use scenecast_core::predictor::Predictor;
 use scenecast_core::sampler::DT;
 use scenecast_core::simp_calibration::{RawSimp, SimpCalibration};
+use scenecast_core::spread_calibration::SpreadCalibration;
 use scenecast_data::ekf::Estimators;
 use scenecast_data::events::{self, Event, EventKind, Inputs, Labelled, Traffic};
 use scenecast_data::prepare::{EventInfo, Split, Summary};
@@ -500,10 +501,120 @@ impl DecoderUse {
     }
 }
 
-/// The whole service under each calibration the evaluation applies (and each fold's decoders).
+/// Which spread calibration each case's samples get: on the data it was fitted on, each window
+/// the fit made without its fold; elsewhere the served one.
+pub(crate) struct SpreadUse {
+    /// The served fit (none: the samples as drawn).
+    pub(crate) served: Option<SpreadCalibration>,
+    /// Per fold: its sources and the fit made without them (empty: the served fit everywhere).
+    pub(crate) folds: Vec<(Vec<String>, SpreadCalibration)>,
+    /// For the report.
+    pub(crate) description: String,
+}
+
+impl SpreadUse {
+    pub(crate) fn new(
+        models: &ModelSet,
+        summary: &Summary,
+        calibration: &CalibrationUse,
+    ) -> Result<Self> {
+        let served = models.spread.clone();
+        let Some(spec) = &models.manifest.spread_calibration else {
+            return Ok(SpreadUse {
+                served,
+                folds: vec![],
+                description: "none (the models carry no spread calibration: the samples as drawn)"
+                    .into(),
+            });
+        };
+        if spec.data_sha256 != summary.data_sha256 {
+            return Ok(SpreadUse {
+                served,
+                folds: vec![],
+                description: format!(
+                    "the served one, fitted on other data ({}); none of it was fitted here",
+                    spec.fitted_on
+                ),
+            });
+        }
+        // Fitted here as SIMP's calibration was: then by the same folds, or a window would be
+        // held out from one fit and not the other.
+        let simp_folds = models
+            .manifest
+            .simp_calibration
+            .as_ref()
+            .filter(|_| !calibration.folds.is_empty())
+            .map(|c| c.folds.iter().map(|f| &f.sources).collect::<Vec<_>>());
+        if simp_folds
+            .is_some_and(|f| f != spec.folds.iter().map(|f| &f.sources).collect::<Vec<_>>())
+        {
+            return Err(bad_data(
+                "manifest.json",
+                "the spread and SIMP calibrations were both fitted on this data, but on different \
+                 folds: the windows cannot be evaluated held out"
+                    .into(),
+            ));
+        }
+        Ok(SpreadUse {
+            served,
+            folds: spec
+                .folds
+                .iter()
+                .map(|f| (f.sources.clone(), f.calibration.clone()))
+                .collect(),
+            description: format!(
+                "held out: each window with the spread calibration fitted on the other {} folds ({})",
+                spec.folds.len().saturating_sub(1),
+                spec.fitted_on
+            ),
+        })
+    }
+
+    /// None at all: the samples as drawn, in every fold.
+    pub(crate) fn none() -> SpreadUse {
+        SpreadUse {
+            served: None,
+            folds: vec![],
+            description: "none".into(),
+        }
+    }
+
+    /// The fold of a source (a file stem) on the data the calibration was fitted on, else
+    /// `None` (the served fit); a source of that data in no fold cannot be held out.
+    pub(crate) fn fold_of(&self, stem: &str) -> Result<Option<usize>> {
+        if self.folds.is_empty() {
+            return Ok(None);
+        }
+        self.folds
+            .iter()
+            .position(|(sources, _)| sources.iter().any(|s| s == stem))
+            .map(Some)
+            .ok_or_else(|| {
+                bad_data(
+                    stem,
+                    "the spread calibration was fitted on this data, but this source is in none \
+                     of its folds: it cannot be evaluated held out"
+                        .into(),
+                )
+            })
+    }
+
+    fn of(&self, fold: Option<usize>) -> Option<SpreadCalibration> {
+        fold.and_then(|k| self.folds.get(k).map(|f| &f.1))
+            .or(self.served.as_ref())
+            .cloned()
+    }
+}
+
+/// Which service a case is posted to: the fold of its decoders and SIMP calibration, and the
+/// fold of its spread calibration (`None`: the served one).
+pub(crate) type ServiceKey = (Option<usize>, Option<usize>);
+
+/// The whole service under each calibration the evaluation applies (and each fold's decoders),
+/// one per key the cases need.
 pub(crate) struct Predictors {
-    pub(crate) served: Predictor,
-    pub(crate) folds: Vec<Predictor>,
+    served: Predictor,
+    by_key: BTreeMap<ServiceKey, Predictor>,
 }
 
 impl Predictors {
@@ -511,23 +622,31 @@ impl Predictors {
         models: &Arc<ModelSet>,
         calibration: &CalibrationUse,
         decoders: &DecoderUse,
+        spread: &SpreadUse,
+        keys: &[ServiceKey],
     ) -> Result<Self> {
+        let service = |(fold, spread_fold): ServiceKey| {
+            let set = decoders
+                .of(models, fold)
+                .with_simp_calibration(calibration.of(fold).clone())
+                .with_spread_calibration(spread.of(spread_fold));
+            Predictor::new(Arc::new(set), 2)
+        };
+        let mut by_key = BTreeMap::new();
+        for &key in keys {
+            if key != (None, None) && !by_key.contains_key(&key) {
+                by_key.insert(key, service(key)?);
+            }
+        }
         Ok(Predictors {
-            served: Predictor::new(models.clone(), 2)?,
-            folds: calibration
-                .folds
-                .iter()
-                .enumerate()
-                .map(|(k, c)| {
-                    let set = decoders.of(models, Some(k));
-                    Predictor::new(Arc::new(set.with_simp_calibration(c.clone())), 2)
-                })
-                .collect::<Result<_>>()?,
+            served: service((None, None))?,
+            by_key,
         })
     }
 
-    pub(crate) fn of(&self, fold: Option<usize>) -> &Predictor {
-        fold.map(|k| &self.folds[k]).unwrap_or(&self.served)
+    /// The service of a key (the served one for `(None, None)`).
+    pub(crate) fn of(&self, key: ServiceKey) -> &Predictor {
+        self.by_key.get(&key).unwrap_or(&self.served)
     }
 }
 

@@ -157,7 +157,7 @@ fn full_horizon_section(s: &mut String, r: &Report) {
          leader, all from the same causal state. Skill = CRPS / the best of those four: below 1 \
          the distribution is worth more than the best one-line extrapolation. Lateral is x, \
          longitudinal y (m). SIMP's reliability: expected calibration error {:.3} (the table \
-         under \"Upper module\" and `calibration.svg`).{}\n",
+         under \"Upper module\" and `calibration.svg`). Spread calibration: {}.{}\n",
         f.samples,
         f.times_s
             .iter()
@@ -165,6 +165,7 @@ fn full_horizon_section(s: &mut String, r: &Report) {
             .collect::<Vec<_>>()
             .join(", "),
         r.simp.ece,
+        f.spread_calibration,
         if refused > 0 {
             format!(
                 " The service refused {refused} case(s), which are in no group: {}.",
@@ -185,21 +186,30 @@ fn full_horizon_section(s: &mut String, r: &Report) {
         .collect::<Vec<_>>()
         .join(" | ");
     let rule = "|---".repeat(f.times_s.len() + 2) + "|";
+    let mut tables: Vec<(&str, &[crate::full_horizon::GroupScores])> = vec![("", &f.groups)];
+    if let Some(raw) = &f.uncalibrated {
+        tables.push((
+            ", the samples as drawn (without the spread calibration)",
+            raw,
+        ));
+    }
     for (axis, name) in [(0, "lateral"), (1, "longitudinal")] {
-        let _ = writeln!(
-            s,
-            "**Skill and {pct} % coverage, {name}** (each cell: skill / coverage)\n\n| group | cases | {times} |\n{rule}"
-        );
-        for g in &f.groups {
-            let cells = g
-                .times
-                .iter()
-                .map(|t| format!("{} / {}", f2(t[axis].skill()), f2(t[axis].coverage())))
-                .collect::<Vec<_>>()
-                .join(" | ");
-            let _ = writeln!(s, "| {} | {} | {cells} |", g.label, g.cases);
+        for (what, groups) in &tables {
+            let _ = writeln!(
+                s,
+                "**Skill and {pct} % coverage, {name}{what}** (each cell: skill / coverage)\n\n| group | cases | {times} |\n{rule}"
+            );
+            for g in groups.iter() {
+                let cells = g
+                    .times
+                    .iter()
+                    .map(|t| format!("{} / {}", f2(t[axis].skill()), f2(t[axis].coverage())))
+                    .collect::<Vec<_>>()
+                    .join(" | ");
+                let _ = writeln!(s, "| {} | {} | {cells} |", g.label, g.cases);
+            }
+            s.push('\n');
         }
-        s.push('\n');
     }
     for (axis, name) in [(0, "lateral"), (1, "longitudinal")] {
         let forecasts = crate::full_horizon::PointForecast::ALL;

@@ -4,7 +4,7 @@
 
 use crate::baselines::{self, Baseline, Crossing, Start};
 use crate::metrics::{self, BinnedError, Calibration, SquaredError};
-use crate::protocol::{Case, Predictors, SimpRow};
+use crate::protocol::{Case, Predictors, ServiceKey, SimpRow};
 use crate::{
     BaselineCell, BaselineTable, EvalOptions, HORIZONS, LATE_S, ModelCell, ModelTable, Row,
     ServedCell, SimpMetrics, TTLC_RMSE_S, Verdict, VerdictCell, row_key,
@@ -398,7 +398,7 @@ pub(crate) fn score_baseline(c: &Case, b: Baseline) -> BaselineCell {
 pub(crate) fn served_scores(
     predictors: &Predictors,
     cases: &[Case],
-    case_fold: &[Option<usize>],
+    case_key: &[ServiceKey],
     opts: &EvalOptions,
 ) -> Result<BTreeMap<String, Vec<Option<ServedCell>>>> {
     let mut cells: BTreeMap<(Row, usize), ServedCell> = BTreeMap::new();
@@ -420,7 +420,7 @@ pub(crate) fn served_scores(
                 decimals: None,
             },
         };
-        let resp = predictors.of(case_fold[i]).predict(&req)?;
+        let resp = predictors.of(case_key[i]).predict(&req)?;
         let mut cell = ServedCell {
             cases: 1,
             ..Default::default()

@@ -375,6 +375,7 @@ pub fn write_models(dir: &Path, spec: &GenSpec) -> Result<()> {
         paper_decoders,
         given_t_decoders: BTreeMap::new(),
         simp_calibration: None,
+        spread_calibration: None,
         decoder_folds: None,
         training_ranges: None,
         extra: BTreeMap::from([(
