@@ -522,7 +522,7 @@ components:
           type: number
           minimum: 0
           maximum: 1
-          description: 'How much of the real-road calibration of the samples'' spread applies to this target (1: in full): each area''s samples of the predicted vehicle are spread around their mean and moved as a whole by a fitted, horizon-dependent width (docs/spread-calibration.md). Absent when the models carry none.'
+          description: 'How much of the real-road calibration of the samples'' spread applies to this target (1: in full): each area''s samples of the predicted vehicle are spread around their mean and moved as a whole by a fitted, horizon-dependent width, their reference moving along the road with them (docs/spread-calibration.md); areas whose model or T a what-if fixes, and areas that follow an ego plan, are as drawn. Absent when the models carry none.'
         state:
           type: object
           additionalProperties: false

@@ -197,6 +197,30 @@ pub struct FoldCalibration<C> {
 }
 
 impl<C> CalibrationSpec<C> {
+    /// The entry of a k-fold run: one fit per fold of `folds` (each made without that fold),
+    /// and the served fit made on every fold.
+    pub fn from_fits(
+        fitted_on: String,
+        data_sha256: String,
+        folds: &[Vec<String>],
+        fold_fits: Vec<C>,
+        served: C,
+    ) -> Self {
+        CalibrationSpec {
+            fitted_on,
+            data_sha256,
+            served,
+            folds: folds
+                .iter()
+                .zip(fold_fits)
+                .map(|(sources, calibration)| FoldCalibration {
+                    sources: sources.clone(),
+                    calibration,
+                })
+                .collect(),
+        }
+    }
+
     /// The fold holding source `stem`, if any fold does.
     pub fn fold_of(&self, stem: &str) -> Option<usize> {
         self.folds

@@ -256,10 +256,25 @@ impl Predictor {
             .collect();
         let mut sampled = sampler::sample_group(&group_tasks, decoders, &req.sampler, cancel)?;
         if let Some(spread) = &self.models.spread {
-            // Each (target, area) from a stream of its own, as its samples are: the same in
-            // every prediction set and on any worker.
-            for (s, &(_, t, a)) in sampled.iter_mut().zip(group) {
-                spread.apply(&mut s.samples, sampler::task_seed(req.seed, t, a));
+            for (s, &(set, t, a)) in sampled.iter_mut().zip(group) {
+                // Fitted on the served mixture: an area whose model or T a what-if fixes, or
+                // that follows one of the ego's plans, is a conditional question, answered with
+                // the samples as drawn (and the ego's track stays its plan).
+                let plan = &plans[t];
+                let forced =
+                    plan.what_if.ttlc[a].is_some() || plan.models[a] != plan.areas[a].area.model();
+                if forced || (set > 0 && plan.ego_in[a]) {
+                    continue;
+                }
+                // Each (target, area) from a stream of its own, as its samples are: the same in
+                // every prediction set and on any worker.
+                let (mut pred, mut reference): (Vec<&mut [[f32; 3]]>, Vec<&mut [[f32; 3]]>) = s
+                    .samples
+                    .iter_mut()
+                    .map(|x| (x.pred.as_mut_slice(), x.reference.as_mut_slice()))
+                    .unzip();
+                let seed = sampler::task_seed(req.seed, t, a);
+                spread.apply(&mut pred, &mut reference, seed, DT);
             }
         }
         Ok(sampled

@@ -9,10 +9,11 @@
 //! `x' = m(t) + scale(t) (x - m(t)) + z sigma(t)`, laterally and longitudinally,
 //!
 //! with `scale` and `sigma` fitted at [`KNOTS_S`] (CRPS of the held-out mixture) and linear in
-//! between, from (0 s: scale 1, sigma 0). P's speed moves with its longitudinal position. The
-//! reference vehicle's track, the insertion step and the redraw counters are the sampler's.
+//! between, from (0 s: scale 1, sigma 0). P's speed moves with its longitudinal position, and
+//! each sample's reference track along the road with it, so that which gap P takes stays the
+//! sampler's. The reference's lateral track, the insertion step and the redraw counters are the
+//! sampler's; the predictor leaves what-if and ego-plan areas (conditional questions) as drawn.
 
-use crate::sampler::{DT, Trajectory};
 use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
@@ -117,32 +118,39 @@ impl SpreadCalibration {
             .collect()
     }
 
-    /// Calibrates one area's samples in place (P's track only), with the draws of `seed`.
-    pub fn apply(&self, samples: &mut [Trajectory], seed: u64) {
-        let z = SpreadCalibration::draws(seed, samples.len());
-        let steps = samples.iter().map(|s| s.pred.len()).max().unwrap_or(0);
+    /// Calibrates one area's samples in place: P's tracks (x, y, speed per step of `dt` s)
+    /// with the draws of `seed`; each reference track, where given, moves along the road with
+    /// its sample's P, so that where P ends against its reference (ahead for a pass, behind for
+    /// a yield) is the sampler's. The reference's lateral track stays as drawn.
+    pub fn apply(
+        &self,
+        pred: &mut [&mut [[f32; 3]]],
+        reference: &mut [&mut [[f32; 3]]],
+        seed: u64,
+        dt: f64,
+    ) {
+        let z = SpreadCalibration::draws(seed, pred.len());
+        let steps = pred.iter().map(|s| s.len()).max().unwrap_or(0);
         // What each sample's longitudinal position moved by at the previous step, to move its
         // speed with it.
-        let mut moved_before = vec![0.0f64; samples.len()];
+        let mut moved_before = vec![0.0f64; pred.len()];
         for k in 0..steps {
-            let t = (k + 1) as f64 * DT;
+            let t = (k + 1) as f64 * dt;
             let knots = [self.at(0, t), self.at(1, t)];
-            let running: Vec<usize> = (0..samples.len())
-                .filter(|&i| k < samples[i].pred.len())
-                .collect();
+            let running: Vec<usize> = (0..pred.len()).filter(|&i| k < pred[i].len()).collect();
             if running.is_empty() {
                 continue;
             }
             let mean = |axis: usize| {
                 running
                     .iter()
-                    .map(|&i| samples[i].pred[k][axis] as f64)
+                    .map(|&i| pred[i][k][axis] as f64)
                     .sum::<f64>()
                     / running.len() as f64
             };
             let means = [mean(0), mean(1)];
             for &i in &running {
-                let p = &mut samples[i].pred[k];
+                let p = &mut pred[i][k];
                 let mut moved = [0.0; 2];
                 for axis in 0..2 {
                     let v = p[axis] as f64;
@@ -152,7 +160,12 @@ impl SpreadCalibration {
                     moved[axis] = new - v;
                     p[axis] = new as f32;
                 }
-                p[2] = (p[2] as f64 + (moved[1] - moved_before[i]) / DT).max(0.0) as f32;
+                let speed_change = (moved[1] - moved_before[i]) / dt;
+                p[2] = (p[2] as f64 + speed_change).max(0.0) as f32;
+                if let Some(r) = reference.get_mut(i).and_then(|r| r.get_mut(k)) {
+                    r[1] = (r[1] as f64 + moved[1]) as f32;
+                    r[2] = (r[2] as f64 + speed_change).max(0.0) as f32;
+                }
                 moved_before[i] = moved[1];
             }
         }
@@ -163,16 +176,13 @@ impl SpreadCalibration {
 mod tests {
     use super::*;
 
-    fn traj(points: &[[f32; 3]]) -> Trajectory {
-        Trajectory {
-            ttlc: 1.0,
-            reached: true,
-            insertion_step: None,
-            pred: points.to_vec(),
-            reference: vec![],
-            attempts: 1,
-            step_redraws: 0,
-        }
+    fn traj(points: &[[f32; 3]]) -> Vec<[f32; 3]> {
+        points.to_vec()
+    }
+
+    fn apply(c: &SpreadCalibration, s: &mut [Vec<[f32; 3]>], seed: u64) {
+        let mut tracks: Vec<&mut [[f32; 3]]> = s.iter_mut().map(|t| t.as_mut_slice()).collect();
+        c.apply(&mut tracks, &mut [], seed, 0.1);
     }
 
     fn cal(scale: f64, sigma: f64) -> SpreadCalibration {
@@ -226,35 +236,60 @@ mod tests {
             .map(|k| [3.0, 10.0 * k as f32 * 0.1 + 2.0, 10.0])
             .collect();
         let mut s = vec![traj(&a), traj(&b)];
-        cal(3.0, 0.0).apply(&mut s, 7);
+        apply(&cal(3.0, 0.0), &mut s, 7);
         for k in 4..10 {
-            assert!((s[1].pred[k][0] - s[0].pred[k][0] - 6.0).abs() < 1e-5);
-            let mid = 0.5 * (s[0].pred[k][1] + s[1].pred[k][1]);
+            assert!((s[1][k][0] - s[0][k][0] - 6.0).abs() < 1e-5);
+            let mid = 0.5 * (s[0][k][1] + s[1][k][1]);
             assert!((mid - (10.0 * (k + 1) as f32 * 0.1 + 1.0)).abs() < 1e-4);
         }
         // Before 0.5 s the factor ramps from 1: at 0.1 s it is 1.4, so 2.8 m apart.
-        assert!((s[1].pred[0][0] - s[0].pred[0][0] - 2.8).abs() < 1e-5);
+        assert!((s[1][0][0] - s[0][0][0] - 2.8).abs() < 1e-5);
         // The first sample's position moved back by 0.4 m at step 0 and 0.8 m at step 1, so its
         // speed drops by 4 m/s at both; once the factor is constant the speed is its own again.
-        assert!((s[0].pred[0][2] - 6.0).abs() < 1e-4, "{:?}", s[0].pred[0]);
-        assert!((s[0].pred[1][2] - 6.0).abs() < 1e-4, "{:?}", s[0].pred[1]);
-        assert!((s[0].pred[6][2] - 10.0).abs() < 1e-4, "{:?}", s[0].pred[6]);
+        assert!((s[0][0][2] - 6.0).abs() < 1e-4, "{:?}", s[0][0]);
+        assert!((s[0][1][2] - 6.0).abs() < 1e-4, "{:?}", s[0][1]);
+        assert!((s[0][6][2] - 10.0).abs() < 1e-4, "{:?}", s[0][6]);
+    }
+
+    #[test]
+    fn the_reference_moves_with_p_along_the_road_only() {
+        // P 10 m ahead of its reference in every sample; a width of 3 m on both axes: the
+        // reference moves along the road with its sample's P, so P stays 10 m ahead, and it
+        // keeps its lateral track.
+        let p: Vec<[f32; 3]> = (1..=40).map(|k| [5.0, 20.0 + k as f32, 10.0]).collect();
+        let r: Vec<[f32; 3]> = (1..=40).map(|k| [2.0, 10.0 + k as f32, 10.0]).collect();
+        let mut ps: Vec<Vec<[f32; 3]>> = (0..50).map(|_| p.clone()).collect();
+        let mut rs: Vec<Vec<[f32; 3]>> = (0..50).map(|_| r.clone()).collect();
+        let mut pt: Vec<&mut [[f32; 3]]> = ps.iter_mut().map(|t| t.as_mut_slice()).collect();
+        let mut rt: Vec<&mut [[f32; 3]]> = rs.iter_mut().map(|t| t.as_mut_slice()).collect();
+        cal(1.0, 3.0).apply(&mut pt, &mut rt, 9, 0.1);
+        let moved = ps
+            .iter()
+            .filter(|t| (t[30][1] - p[30][1]).abs() > 0.1)
+            .count();
+        assert!(moved > 40, "{moved}");
+        for (a, b) in ps.iter().zip(&rs) {
+            for k in 0..40 {
+                assert!((a[k][1] - b[k][1] - 10.0).abs() < 1e-4);
+                assert_eq!(b[k][0], 2.0);
+            }
+        }
     }
 
     #[test]
     fn offsets_move_whole_samples_and_repeat_for_a_seed() {
         let a: Vec<[f32; 3]> = (1..=40).map(|k| [2.0, k as f32, 10.0]).collect();
-        let mut s: Vec<Trajectory> = (0..400).map(|_| traj(&a)).collect();
+        let mut s: Vec<Vec<[f32; 3]>> = (0..400).map(|_| traj(&a)).collect();
         let mut again = s.clone();
-        cal(1.0, 0.5).apply(&mut s, 3);
-        cal(1.0, 0.5).apply(&mut again, 3);
+        apply(&cal(1.0, 0.5), &mut s, 3);
+        apply(&cal(1.0, 0.5), &mut again, 3);
         assert_eq!(s, again);
         // Identical samples: each is moved by its draw times the width, the same draw at every
         // step (0.25 of it at 0.1 s, all of it from 0.5 s).
         let z = SpreadCalibration::draws(3, 400);
         for (i, t) in s.iter().enumerate() {
-            assert!((t.pred[20][0] as f64 - (2.0 + 0.5 * z[i][0])).abs() < 1e-5);
-            assert!((t.pred[0][0] as f64 - (2.0 + 0.1 * z[i][0])).abs() < 1e-5);
+            assert!((t[20][0] as f64 - (2.0 + 0.5 * z[i][0])).abs() < 1e-5);
+            assert!((t[0][0] as f64 - (2.0 + 0.1 * z[i][0])).abs() < 1e-5);
         }
         // The draws are standard normal: mean ~0, variance ~1 over 400.
         let xs: Vec<f64> = z.iter().map(|d| d[1]).collect();

@@ -17,9 +17,6 @@ use scenecast_core::error::{Error, Result};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-// The NGSIM frame step is the models' step.
-use scenecast_core::sampler::DT;
-
 /// One driving direction of a recording, in our frame.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Carriageway {
@@ -102,7 +99,7 @@ fn bad(path: &str, line: usize, column: &str, reason: String) -> Error {
 
 /// One highD row, kept for interpolation: (time s, front position along travel m, centre
 /// lateral position m, speed m/s, acceleration m/s^2).
-type Sample = (f64, f64, f64, f64, f64);
+type Sample = crate::resample::Sample;
 
 /// Reads recording `prefix` into its carriageways (only those with vehicles).
 pub fn read(prefix: &Path) -> Result<Vec<Carriageway>> {
@@ -279,7 +276,7 @@ fn carriageway(
         if d != dir {
             continue;
         }
-        let resampled: Vec<Record> = resample(rows)
+        let resampled: Vec<Record> = crate::resample::to_frames(rows, f64::INFINITY)
             .into_iter()
             .map(|(frame, s)| Record {
                 vehicle: id,
@@ -306,43 +303,6 @@ fn carriageway(
         markings_m,
         tracks,
     })
-}
-
-/// Linear interpolation of a sorted track at every 0.1 s step inside its time span: (NGSIM
-/// frame, sample).
-fn resample(rows: &[Sample]) -> Vec<(i64, Sample)> {
-    let (Some(first), Some(last)) = (rows.first(), rows.last()) else {
-        return vec![];
-    };
-    let k0 = (first.0 / DT - 1e-9).ceil() as i64;
-    let k1 = (last.0 / DT + 1e-9).floor() as i64;
-    let mut out = Vec::new();
-    let mut j = 0;
-    for k in k0..=k1 {
-        let t = k as f64 * DT;
-        while j + 1 < rows.len() && rows[j + 1].0 < t - 1e-9 {
-            j += 1;
-        }
-        let a = rows[j];
-        let b = rows[(j + 1).min(rows.len() - 1)];
-        let u = if b.0 > a.0 {
-            ((t - a.0) / (b.0 - a.0)).clamp(0.0, 1.0)
-        } else {
-            0.0
-        };
-        let lerp = |p: f64, q: f64| p + (q - p) * u;
-        out.push((
-            k,
-            (
-                t,
-                lerp(a.1, b.1),
-                lerp(a.2, b.2),
-                lerp(a.3, b.3),
-                lerp(a.4, b.4),
-            ),
-        ));
-    }
-    out
 }
 
 /// Writes each carriageway of recording `prefix` as `<out>/<name>_dir<d>.csv` (NGSIM CSV) with
@@ -375,26 +335,4 @@ pub fn convert(prefix: &Path, out: &Path) -> Result<Vec<PathBuf>> {
         files.push(csv);
     }
     Ok(files)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn resampling_by_hand() {
-        // 25 Hz rows of a vehicle moving at 10 m/s from 0.04 s: the 10 Hz steps inside are
-        // 0.1 .. 0.3 s, at 1, 2, 3 m.
-        let rows: Vec<Sample> = (1..=8)
-            .map(|f| {
-                let t = f as f64 * 0.04;
-                (t, 10.0 * t, 1.0, 10.0, 0.0)
-            })
-            .collect();
-        let r = resample(&rows);
-        assert_eq!(r.iter().map(|x| x.0).collect::<Vec<_>>(), vec![1, 2, 3]);
-        for (k, s) in &r {
-            assert!((s.1 - *k as f64).abs() < 1e-9, "{k}: {}", s.1);
-        }
-    }
 }

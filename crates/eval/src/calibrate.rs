@@ -8,7 +8,7 @@
 use super::{LabelledData, SimpMetrics, SimpRow, SplitFilter, label_prepared, simp_metrics};
 use rayon::prelude::*;
 use scenecast_core::error::{Error, Result};
-use scenecast_core::manifest::{CalibrationSpec, FoldCalibration};
+use scenecast_core::manifest::CalibrationSpec;
 use scenecast_core::models::ModelSet;
 use scenecast_core::sampler::SamplerOptions;
 use scenecast_core::simp::SimpOutput;
@@ -129,8 +129,8 @@ pub fn calibrate(
         .iter()
         .map(|r: &SimpRow| r.source.as_str())
         .collect();
-    let spec = CalibrationSpec {
-        fitted_on: fitted_on(
+    let spec = CalibrationSpec::from_fits(
+        fitted_on(
             prepared,
             sources.len(),
             simp_rows.len(),
@@ -138,18 +138,11 @@ pub fn calibrate(
             linear,
             &fits[k],
         ),
-        data_sha256: summary.data_sha256,
-        served: fits[k].clone(),
-        folds: folds
-            .folds
-            .iter()
-            .zip(&fits)
-            .map(|(sources, c)| FoldCalibration {
-                sources: sources.clone(),
-                calibration: c.clone(),
-            })
-            .collect(),
-    };
+        summary.data_sha256,
+        &folds.folds,
+        fits[..k].to_vec(),
+        fits[k].clone(),
+    );
     Ok(CalibrationRun {
         spec,
         raw: raw_metrics,

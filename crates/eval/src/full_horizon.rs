@@ -15,9 +15,9 @@
 use crate::baselines::{self, Baseline, Idm, Leader};
 use crate::metrics::{crps_sorted, quantile_sorted};
 use crate::protocol::{Case, Predictors, ServiceKey};
-use crate::scoring::start_of;
+use crate::scoring::{positions_only, start_of};
 use crate::{EvalOptions, HORIZONS, Row};
-use scenecast_core::api::{Field, OutputOptions, PredictRequest, PredictResponse, RequestLimits};
+use scenecast_core::api::{PredictRequest, PredictResponse, RequestLimits};
 use scenecast_core::areas::{Agent, N_AREAS};
 use scenecast_core::error::{Error, Result};
 use scenecast_core::sampler::{self, DT};
@@ -262,13 +262,7 @@ pub(crate) fn request_of(
         horizon: STEPS as f64 * DT,
         seed: Some(seed),
         sampler: opts.sampler,
-        output: OutputOptions {
-            samples_per_area: None,
-            fields: vec![Field::X, Field::Y],
-            include_reference: false,
-            summaries: false,
-            decimals: None,
-        },
+        output: positions_only(),
         ego: None,
         what_if: vec![],
     }

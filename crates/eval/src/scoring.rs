@@ -350,6 +350,17 @@ pub(crate) fn score_case(c: &Case, s: &AreaSamples, opts: &EvalOptions) -> Model
     cell
 }
 
+/// The response a score needs: every sample's positions of P, nothing else.
+pub(crate) fn positions_only() -> OutputOptions {
+    OutputOptions {
+        samples_per_area: None,
+        fields: vec![Field::X, Field::Y],
+        include_reference: false,
+        summaries: false,
+        decimals: None,
+    }
+}
+
 /// A vehicle's start for the baselines.
 pub(crate) fn start_of(a: &Agent) -> Start {
     Start {
@@ -412,13 +423,7 @@ pub(crate) fn served_scores(
             sampler: opts.sampler,
             ego: None,
             what_if: vec![],
-            output: OutputOptions {
-                samples_per_area: None,
-                fields: vec![Field::X, Field::Y],
-                include_reference: false,
-                summaries: false,
-                decimals: None,
-            },
+            output: positions_only(),
         };
         let resp = predictors.of(case_key[i]).predict(&req)?;
         let mut cell = ServedCell {

@@ -16,7 +16,7 @@ use rayon::prelude::*;
 use scenecast_core::api::RequestLimits;
 use scenecast_core::areas::N_AREAS;
 use scenecast_core::error::{Error, Result};
-use scenecast_core::manifest::{CalibrationSpec, FoldCalibration};
+use scenecast_core::manifest::CalibrationSpec;
 use scenecast_core::models::ModelSet;
 use scenecast_core::net::NetLoader;
 use scenecast_core::predictor::Predictor;
@@ -144,8 +144,8 @@ pub fn calibrate(
             })
         })
         .collect();
-    let spec = CalibrationSpec {
-        fitted_on: format!(
+    let spec = CalibrationSpec::from_fits(
+        format!(
             "{}: {} full-horizon cases (128 samples, 4 s, each posted to the service of its fold), \
              {k}-fold over disjoint window groups{}; per axis and knot the (scale, width) of the \
              lowest mean CRPS",
@@ -157,18 +157,11 @@ pub fn calibrate(
                 format!(" ({})", folds.note)
             },
         ),
-        data_sha256: summary.data_sha256,
-        served: fits[k].clone(),
-        folds: folds
-            .folds
-            .iter()
-            .zip(&fits)
-            .map(|(sources, c)| FoldCalibration {
-                sources: sources.clone(),
-                calibration: c.clone(),
-            })
-            .collect(),
-    };
+        summary.data_sha256,
+        &folds.folds,
+        fits[..k].to_vec(),
+        fits[k].clone(),
+    );
     Ok(SpreadRun {
         spec,
         held_out,

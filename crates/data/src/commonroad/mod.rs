@@ -380,7 +380,7 @@ fn trim_ends(v: &mut Vehicle) -> usize {
 }
 
 /// A native sample in the road frame: (time, Local_Y, Local_X, speed, acceleration).
-type Sample = (f64, f64, f64, f64, f64);
+type Sample = crate::resample::Sample;
 
 /// One vehicle's NGSIM rows: front centre projected, resampled to 10 Hz across gaps no longer
 /// than 2.5 native steps; `None` if no frame falls inside its states.
@@ -422,7 +422,7 @@ fn track(v: &Vehicle, frame: &RoadFrame, native_dt: f64) -> Option<Track> {
         })
         .collect();
     let class = class_of(&v.kind, v.length, v.width);
-    let rows: Vec<Record> = resample(&samples, 2.5 * native_dt.max(DT))
+    let rows: Vec<Record> = crate::resample::to_frames(&samples, 2.5 * native_dt.max(DT))
         .into_iter()
         .map(|(f, s)| Record {
             vehicle: v.id,
@@ -485,46 +485,6 @@ fn class_of(kind: &str, length: f64, width: f64) -> u8 {
         _ if width < 1.3 && length < 3.5 => 1,
         _ => 2,
     }
-}
-
-/// Linear interpolation at every 0.1 s step inside the samples' span, skipping steps whose
-/// neighbouring samples are more than `max_gap` apart: (frame, sample).
-fn resample(samples: &[Sample], max_gap: f64) -> Vec<(i64, Sample)> {
-    let (Some(first), Some(last)) = (samples.first(), samples.last()) else {
-        return vec![];
-    };
-    let k0 = (first.0 / DT - 1e-6).ceil() as i64;
-    let k1 = (last.0 / DT + 1e-6).floor() as i64;
-    let mut out = Vec::new();
-    let mut j = 0;
-    for k in k0..=k1 {
-        let t = k as f64 * DT;
-        while j + 1 < samples.len() && samples[j + 1].0 < t - 1e-6 {
-            j += 1;
-        }
-        let a = samples[j];
-        let b = samples[(j + 1).min(samples.len() - 1)];
-        if (t - a.0).abs() <= 1e-6 {
-            out.push((k, a));
-            continue;
-        }
-        if b.0 - a.0 > max_gap || b.0 <= a.0 {
-            continue;
-        }
-        let u = ((t - a.0) / (b.0 - a.0)).clamp(0.0, 1.0);
-        let lerp = |p: f64, q: f64| p + (q - p) * u;
-        out.push((
-            k,
-            (
-                t,
-                lerp(a.1, b.1),
-                lerp(a.2, b.2),
-                lerp(a.3, b.3),
-                lerp(a.4, b.4),
-            ),
-        ));
-    }
-    out
 }
 
 /// Converts `inputs` and writes `<out>/<name>.csv` and `<name>.road.json` for each traffic,
