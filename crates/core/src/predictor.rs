@@ -268,7 +268,7 @@ impl Predictor {
                 }
                 // Each (target, area) from a stream of its own, as its samples are: the same in
                 // every prediction set and on any worker.
-                let (mut pred, mut reference): (Vec<&mut [[f32; 3]]>, Vec<&mut [[f32; 3]]>) = s
+                let (mut pred, mut reference): (Vec<_>, Vec<_>) = s
                     .samples
                     .iter_mut()
                     .map(|x| (x.pred.as_mut_slice(), x.reference.as_mut_slice()))

@@ -237,9 +237,9 @@ mod tests {
             .collect();
         let mut s = vec![traj(&a), traj(&b)];
         apply(&cal(3.0, 0.0), &mut s, 7);
-        for k in 4..10 {
-            assert!((s[1][k][0] - s[0][k][0] - 6.0).abs() < 1e-5);
-            let mid = 0.5 * (s[0][k][1] + s[1][k][1]);
+        for (k, (p, q)) in s[0].iter().zip(&s[1]).enumerate().skip(4) {
+            assert!((q[0] - p[0] - 6.0).abs() < 1e-5);
+            let mid = 0.5 * (p[1] + q[1]);
             assert!((mid - (10.0 * (k + 1) as f32 * 0.1 + 1.0)).abs() < 1e-4);
         }
         // Before 0.5 s the factor ramps from 1: at 0.1 s it is 1.4, so 2.8 m apart.
