@@ -150,6 +150,8 @@ paths:
         scenecast_model_info{version}, scenecast_http_responses_total{status} (every route,
         404/405 included), scenecast_unavailable_total{cause} (each 503 by error kind:
         overloaded, over_budget, deadline_exceeded, not_ready),
+        scenecast_cancelled_total{cause=client_gone} (computations whose client went away),
+        scenecast_idle_connections_closed_total (keep-alives closed idle, not errors),
         scenecast_connection_errors_total{kind=header_timeout|headers_too_large|bad_request|incomplete|io|accept}
         (protocol-level refusals such as 431 and 400 that never reach a route),
         scenecast_connections_open, scenecast_out_of_distribution_targets_total,
@@ -179,10 +181,10 @@ paths:
       summary: This document.
       responses:
         '200':
-          description: The OpenAPI description.
+          description: The OpenAPI description (a YAML document, which parses to an object).
           content:
             application/yaml:
-              schema: { type: string }
+              schema: { type: object, required: [openapi, paths] }
 components:
   responses:
     Error:
@@ -212,7 +214,8 @@ components:
             kind:
               enum: [malformed_json, bad_body, body_timeout, unsupported_media_type, unauthorized,
                      invalid_field, limit_exceeded, payload_too_large, overloaded, over_budget, data,
-                     deadline_exceeded, cancelled, not_ready, model, inference, io]
+                     deadline_exceeded, cancelled, not_ready, model, inference, io, not_found,
+                     method_not_allowed]
             message: { type: string }
             field:
               type: string

@@ -119,3 +119,154 @@ async fn metrics_count_what_the_router_answered() {
         "{text}"
     );
 }
+
+/// Sends a raw body to `/predict`.
+async fn post_bytes(bytes: &[u8]) -> (StatusCode, Value) {
+    send(
+        Request::post("/predict")
+            .header(header::CONTENT_TYPE, "application/json")
+            .body(Body::from(bytes.to_vec()))
+            .unwrap(),
+    )
+    .await
+}
+
+/// D4: a body is one JSON value: anything after it but whitespace is a malformed body.
+#[tokio::test]
+async fn bytes_after_the_json_body_are_a_malformed_body() {
+    let body = serde_json::to_vec(&json!({"scene": common::scene(), "samples": 8})).unwrap();
+    let (s, _) = post_bytes(&body).await;
+    assert_eq!(s, StatusCode::OK);
+    let mut spaced = body.clone();
+    spaced.extend_from_slice(b" \n\t\r\n");
+    assert_eq!(post_bytes(&spaced).await.0, StatusCode::OK);
+    for tail in [&b"{\"samples\":1024}"[..], b"xyz", b"\0\0\0\0"] {
+        let mut bad = body.clone();
+        bad.extend_from_slice(tail);
+        let (s, b) = post_bytes(&bad).await;
+        assert_eq!(s, StatusCode::BAD_REQUEST, "{tail:?}: {b}");
+        assert_eq!(b["error"]["kind"], "malformed_json", "{b}");
+        assert!(
+            b["error"]["message"]
+                .as_str()
+                .unwrap()
+                .contains("after the JSON body"),
+            "{b}"
+        );
+    }
+}
+
+/// D5 and D6: what-if weights near f64::MAX normalise without overflowing; more overrides
+/// than areas, or one area overridden twice, are 422s naming the field.
+#[tokio::test]
+async fn what_if_weights_and_overrides_are_checked_whole() {
+    let req = |what_if: Value| json!({"scene": common::scene(), "targets": [1], "samples": 20, "seed": 1, "what_if": [what_if]});
+    let (s, b) = send(post(&req(
+        json!({"target": 1, "weights": [0, 1e308, 0, 0, 1e308]}),
+    )))
+    .await;
+    assert_eq!(s, StatusCode::OK, "{b}");
+    let areas = b["predictions"][0]["areas"].as_array().unwrap();
+    let w: Vec<f64> = areas
+        .iter()
+        .map(|a| a["weight"].as_f64().unwrap())
+        .collect();
+    assert!(
+        (w[1] - 0.5).abs() < 1e-12 && (w[4] - 0.5).abs() < 1e-12,
+        "{w:?}"
+    );
+    let n: u64 = areas.iter().map(|a| a["n_samples"].as_u64().unwrap()).sum();
+    assert_eq!(n, 20);
+    let ov = |area: u64| json!({"area": area, "ttlc": 2.0});
+    let six = json!({"target": 1, "overrides": [ov(2), ov(2), ov(2), ov(2), ov(2), ov(2)]});
+    let (s, b) = send(post(&req(six))).await;
+    assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY, "{b}");
+    assert_eq!(b["error"]["field"], "what_if[0].overrides", "{b}");
+    let twice = json!({"target": 1, "overrides": [{"area": 2, "ttlc": 2.0}, {"area": 2, "model": "yield"}]});
+    let (s, b) = send(post(&req(twice))).await;
+    assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY, "{b}");
+    assert_eq!(b["error"]["field"], "what_if[0].overrides[1].area", "{b}");
+}
+
+/// D8: a jump in a history or a plan names the coordinate that jumped, at the point that is off.
+#[tokio::test]
+async fn a_jump_names_the_field_that_is_wrong() {
+    let mut scene = common::scene();
+    scene["vehicles"][0]["history"] =
+        json!({"t": [-0.3, -0.2, -0.1], "x": [5.4, -50.0, 5.4], "y": [94.0, 96.0, 98.0]});
+    let (s, b) = send(post(&json!({"scene": scene, "targets": [1]}))).await;
+    assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY, "{b}");
+    assert_eq!(b["error"]["field"], "scene.vehicles[0].history.x[1]", "{b}");
+    // Along the road at the start of a history: the first point.
+    let mut scene = common::scene();
+    scene["vehicles"][0]["history"] =
+        json!({"t": [-0.3, -0.2, -0.1], "x": [5.4, 5.4, 5.4], "y": [0.0, 96.0, 98.0]});
+    let (_, b) = send(post(&json!({"scene": scene, "targets": [1]}))).await;
+    assert_eq!(b["error"]["field"], "scene.vehicles[0].history.y[0]", "{b}");
+    // A plan that leaves the road sideways names x.
+    let ys: Vec<f64> = (1..=10).map(|k| 94.0 + 2.2 * k as f64).collect();
+    let mut xs = vec![1.8; 10];
+    xs[3] = -50.0;
+    let body = json!({"scene": common::scene(), "targets": [1], "samples": 8,
+        "ego": {"id": 2, "plans": [{"x": xs, "y": ys, "speed": vec![22.0; 10]}]}});
+    let (s, b) = send(post(&body)).await;
+    assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY, "{b}");
+    assert!(
+        b["error"]["field"]
+            .as_str()
+            .unwrap()
+            .ends_with("plans[0].x[3]"),
+        "{b}"
+    );
+}
+
+/// D9: a 405 carries an `Error` like every 4xx (and axum's `Allow`), and `/openapi.yaml` is
+/// what its own schema says: a YAML document that parses to an object with `openapi` and `paths`.
+#[tokio::test]
+async fn a_405_is_an_error_and_the_spec_describes_itself() {
+    let (status, headers, bytes) = service()
+        .send(Request::get("/predict").body(Body::empty()).unwrap())
+        .await;
+    assert_eq!(status, 405);
+    assert_eq!(headers[header::ALLOW], "POST");
+    let b: Value = serde_json::from_slice(&bytes).expect("a JSON error body");
+    assert_eq!(b["error"]["kind"], "method_not_allowed");
+    let (_, _, yaml) = service()
+        .send(Request::get("/openapi.yaml").body(Body::empty()).unwrap())
+        .await;
+    let doc: Value = serde_saphyr::from_str(std::str::from_utf8(&yaml).unwrap()).unwrap();
+    let spec: Value = serde_saphyr::from_str(scenecast::server::OPENAPI).unwrap();
+    let schema = &spec["paths"]["/openapi.yaml"]["get"]["responses"]["200"]["content"]["application/yaml"]
+        ["schema"];
+    assert_eq!(schema["type"], "object");
+    for key in schema["required"].as_array().unwrap() {
+        assert!(doc.get(key.as_str().unwrap()).is_some(), "{key}");
+    }
+    let kinds = &spec["components"]["schemas"]["Error"]["properties"]["error"]["properties"]["kind"]
+        ["enum"];
+    for k in ["not_found", "method_not_allowed"] {
+        assert!(kinds.as_array().unwrap().iter().any(|v| v == k), "{k}");
+    }
+}
+
+/// D7: the `Authorization` scheme is case-insensitive (RFC 9110); the token is not.
+#[tokio::test]
+async fn the_bearer_scheme_is_case_insensitive() {
+    let s = InProcess::start_with(|a| a.api_token = Some("secret".into()));
+    let body = serde_json::to_vec(&json!({"scene": common::scene(), "samples": 8})).unwrap();
+    for (auth, want) in [
+        ("Bearer secret", 200),
+        ("bearer secret", 200),
+        ("BEARER  secret", 200),
+        ("Bearer Secret", 401),
+        ("Basic secret", 401),
+        ("Bearersecret", 401),
+    ] {
+        let req = Request::post("/predict")
+            .header(header::CONTENT_TYPE, "application/json")
+            .header(header::AUTHORIZATION, auth)
+            .body(Body::from(body.clone()))
+            .unwrap();
+        assert_eq!(s.send(req).await.0, want, "{auth}");
+    }
+}

@@ -174,7 +174,7 @@ impl PredictRequest {
     /// Parses a JSON body, naming the offending field on failure.
     pub fn from_json(body: &[u8]) -> Result<PredictRequest> {
         let de = &mut serde_json::Deserializer::from_slice(body);
-        serde_path_to_error::deserialize(de).map_err(|e| {
+        let req: PredictRequest = serde_path_to_error::deserialize(&mut *de).map_err(|e| {
             let path = e.path().to_string();
             let inner = e.into_inner();
             match inner.classify() {
@@ -198,7 +198,15 @@ impl PredictRequest {
                     reason: strip_position(&inner.to_string()),
                 },
             }
-        })
+        })?;
+        // One JSON value and nothing after it but whitespace: a second object, text or NUL
+        // padding after the body is a malformed body, not ignored.
+        de.end().map_err(|e| Error::MalformedJson {
+            line: e.line(),
+            column: e.column(),
+            reason: "bytes after the JSON body".into(),
+        })?;
+        Ok(req)
     }
 
     /// Checks everything against the limits and the scene, in this order: the scene, the

@@ -227,16 +227,17 @@ impl PlanInput {
                     format!("must be between 0 and {MAX_IMPLIED_SPEED} m/s"),
                 ));
             }
-            if let Some(dist) = jump(last, (p[0], p[1]), DT) {
+            if let Some(j) = jump(last, (p[0], p[1]), DT) {
                 let from = if i == 0 {
                     "the ego's position".to_string()
                 } else {
                     format!("point {}", i - 1)
                 };
                 return Err(Error::field(
-                    field(&format!("y[{i}]")),
+                    field(&format!("{}[{i}]", j.axis)),
                     format!(
-                        "the ego would move {dist:.1} m in 0.1 s from {from} (over {MAX_IMPLIED_SPEED} m/s): a jump, not a plan"
+                        "the ego would move {:.1} m in 0.1 s from {from} (over {MAX_IMPLIED_SPEED} m/s): a jump, not a plan",
+                        j.dist
                     ),
                 ));
             }

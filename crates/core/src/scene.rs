@@ -86,11 +86,24 @@ pub const MAX_HISTORY_S: f64 = 10.0;
 /// not a vehicle.
 pub const MAX_IMPLIED_SPEED: f64 = 90.0;
 
-/// The distance (m) from `from` to `to` (x, y) when it is a jump: farther than
-/// [`MAX_IMPLIED_SPEED`] allows in `dt` seconds.
-pub fn jump(from: (f64, f64), to: (f64, f64), dt: f64) -> Option<f64> {
-    let dist = (to.0 - from.0).hypot(to.1 - from.1);
-    (dist > MAX_IMPLIED_SPEED * dt).then_some(dist)
+/// A move between two points of a track that no vehicle makes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Jump {
+    /// How far (m).
+    pub dist: f64,
+    /// The field that moved most: `x` (across the road) or `y` (along it).
+    pub axis: &'static str,
+}
+
+/// The jump from `from` to `to` (x, y), if they are farther apart than [`MAX_IMPLIED_SPEED`]
+/// allows in `dt` seconds.
+pub fn jump(from: (f64, f64), to: (f64, f64), dt: f64) -> Option<Jump> {
+    let (dx, dy) = (to.0 - from.0, to.1 - from.1);
+    let dist = dx.hypot(dy);
+    (dist > MAX_IMPLIED_SPEED * dt).then_some(Jump {
+        dist,
+        axis: if dx.abs() > dy.abs() { "x" } else { "y" },
+    })
 }
 
 fn default_length() -> f64 {
@@ -439,14 +452,26 @@ fn tracked_state(h: &HistoryInput, v: &VehicleInput, f: &dyn Fn(&str) -> String)
                 "times must increase strictly and stay below 0 (the snapshot's own position is at t = 0)",
             ));
         }
-        if let Some(dist) = jump((xs[k], ys[k]), (xs[k + 1], ys[k + 1]), dt) {
-            return Err(Error::field(
-                at("y"),
-                format!(
-                    "the vehicle would move {dist:.1} m in {dt:.2} s to its next position (over {MAX_IMPLIED_SPEED} m/s): a jump, not a track"
-                ),
-            ));
-        }
+    }
+    // The first jump between points k and k + 1 names the point that is off: k + 1 when the
+    // track jumps back after it (one stray point), else k (the snapshot's own position ends
+    // the track, so what came before it moved).
+    let jumped = |k: usize| jump((xs[k], ys[k]), (xs[k + 1], ys[k + 1]), t[k + 1] - t[k]);
+    if let Some((k, j)) = (0..n).find_map(|k| jumped(k).map(|j| (k, j))) {
+        let point = if k + 1 < n && jumped(k + 1).is_some() {
+            k + 1
+        } else {
+            k
+        };
+        return Err(Error::field(
+            f(&format!("history.{}[{point}]", j.axis)),
+            format!(
+                "the vehicle would move {:.1} m in {:.2} s between points {k} and {} (over {MAX_IMPLIED_SPEED} m/s): a jump, not a track",
+                j.dist,
+                t[k + 1] - t[k],
+                k + 1
+            ),
+        ));
     }
     let s = crate::ekf::current_state(&t, &xs, &ys)
         .ok_or_else(|| Error::field(f("history"), "is empty"))?;

@@ -219,9 +219,28 @@ impl WhatIfInput {
                 "every area named has weight 0 in what_if.weights",
             ));
         }
+        if self.overrides.len() > N_AREAS {
+            return Err(Error::field(
+                field("overrides"),
+                format!(
+                    "at most one override per area ({N_AREAS}), got {}",
+                    self.overrides.len()
+                ),
+            ));
+        }
+        let mut seen = [false; N_AREAS];
         for (k, o) in self.overrides.into_iter().enumerate() {
             let f = |name: &str| field(&format!("overrides[{k}].{name}"));
             let a = existing_area(areas, o.area, f("area"))?;
+            if std::mem::replace(&mut seen[a], true) {
+                return Err(Error::field(
+                    f("area"),
+                    format!(
+                        "area {} is overridden twice: give its model and T in one override",
+                        o.area
+                    ),
+                ));
+            }
             let lane_change = areas[a].area.model() != MotionModel::Keep;
             if let Some(m) = o.model {
                 let m = match m {
@@ -294,11 +313,13 @@ fn check_weights(
             ));
         }
     }
-    let total: f64 = w.iter().sum();
-    if total <= 0.0 {
+    // Relative to the largest first, so weights near f64::MAX do not overflow their sum.
+    let largest = w.iter().copied().fold(0.0, f64::max);
+    if largest <= 0.0 {
         return Err(Error::field(field, "must not all be 0"));
     }
-    Ok(std::array::from_fn(|a| w[a] / total))
+    let total: f64 = w.iter().map(|v| v / largest).sum();
+    Ok(std::array::from_fn(|a| w[a] / largest / total))
 }
 
 #[cfg(test)]

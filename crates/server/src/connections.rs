@@ -8,7 +8,7 @@ use hyper_util::rt::{TokioIo, TokioTimer};
 use hyper_util::service::TowerToHyperService;
 use std::future::Future;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
 use tokio::net::{TcpListener, TcpStream};
 use tokio::sync::{Semaphore, watch};
@@ -121,6 +121,15 @@ async fn connection(
         .timer(TokioTimer::new())
         .header_read_timeout(limits.header_timeout)
         .keep_alive(true);
+    // Requests this connection has begun: a header timeout after one is a keep-alive left
+    // idle (hyper closes those at the same timeout), not a client failing to send its head.
+    let begun = Arc::new(AtomicU64::new(0));
+    let counted = begun.clone();
+    let app =
+        tower::ServiceExt::map_request(app, move |r: hyper::Request<hyper::body::Incoming>| {
+            counted.fetch_add(1, Ordering::Relaxed);
+            r
+        });
     let conn = builder.serve_connection(TokioIo::new(stream), TowerToHyperService::new(app));
     tokio::pin!(conn);
     let result = tokio::select! {
@@ -139,19 +148,26 @@ async fn connection(
         }
     };
     if let Err(e) = result {
-        let kind = if e.is_timeout() {
-            "header_timeout"
+        let kind = if e.is_timeout() && begun.load(Ordering::Relaxed) > 0 {
+            None
+        } else if e.is_timeout() {
+            Some("header_timeout")
         } else if e.is_parse_too_large() {
-            "headers_too_large"
+            Some("headers_too_large")
         } else if e.is_parse() || e.is_parse_status() {
-            "bad_request"
+            Some("bad_request")
         } else if e.is_incomplete_message() {
-            "incomplete"
+            Some("incomplete")
         } else {
-            "io"
+            Some("io")
         };
-        metrics::counter!(metric::CONNECTION_ERRORS, "kind" => kind).increment(1);
-        tracing::debug!(error = %e, kind, "connection ended with an error");
+        match kind {
+            Some(kind) => {
+                metrics::counter!(metric::CONNECTION_ERRORS, "kind" => kind).increment(1);
+                tracing::debug!(error = %e, kind, "connection ended with an error");
+            }
+            None => metrics::counter!(metric::IDLE_CLOSES).increment(1),
+        }
     }
     metrics::gauge!(metric::CONNECTIONS).decrement(1.0);
 }

@@ -208,6 +208,22 @@ mod metric {
     pub const OOD_TARGETS: &str = "scenecast_out_of_distribution_targets_total";
     pub const OOD_INPUTS: &str = "scenecast_out_of_distribution_inputs_total";
     pub const BEYOND_CALIBRATION: &str = "scenecast_beyond_calibration_targets_total";
+    pub const CANCELLED: &str = "scenecast_cancelled_total";
+    pub const IDLE_CLOSES: &str = "scenecast_idle_connections_closed_total";
+}
+
+/// Counts an admitted computation whose client went away before its answer (the handler's
+/// future dropped): nothing else sees it, since no response is sent.
+struct ClientGone {
+    answered: bool,
+}
+
+impl Drop for ClientGone {
+    fn drop(&mut self) {
+        if !self.answered {
+            metrics::counter!(metric::CANCELLED, "cause" => "client_gone").increment(1);
+        }
+    }
 }
 
 /// The process-wide Prometheus recorder; installed once, shared by every server in the process.
@@ -379,6 +395,13 @@ fn router(state: Arc<AppState>) -> Router {
                 Json(json!({"error": {"kind": "not_found", "message": "no such path"}})),
             )
         })
+        // Every 4xx carries an `Error` (openapi.yaml); axum still adds the `Allow` header.
+        .method_not_allowed_fallback(|| async {
+            (
+                StatusCode::METHOD_NOT_ALLOWED,
+                Json(json!({"error": {"kind": "method_not_allowed", "message": "this path does not take that method"}})),
+            )
+        })
         .layer(axum::middleware::from_fn_with_state(
             state.clone(),
             every_response,
@@ -446,11 +469,13 @@ fn authorise(s: &AppState, headers: &HeaderMap) -> Result<(), Error> {
     let Some(token) = &s.args.api_token else {
         return Ok(());
     };
+    // RFC 9110: the scheme is case-insensitive and one or more spaces separate the token.
     let given = headers
         .get(header::AUTHORIZATION)
         .and_then(|v| v.to_str().ok())
-        .and_then(|v| v.strip_prefix("Bearer "))
-        .unwrap_or("");
+        .and_then(|v| v.split_once(' '))
+        .filter(|(scheme, _)| scheme.eq_ignore_ascii_case("bearer"))
+        .map_or("", |(_, token)| token.trim_start_matches(' '));
     let (a, b) = (given.as_bytes(), token.0.as_bytes());
     let differ = a.len() != b.len() || a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) != 0;
     if differ {
@@ -596,6 +621,7 @@ async fn predict_inner(s: &Arc<AppState>, req: axum::extract::Request) -> Result
     let cancel = Cancel::until(Instant::now() + Duration::from_millis(s.args.deadline_ms));
     // Dropped when this future is (the client went away) or returns: the workers stop.
     let _stop = CancelOnDrop(cancel.clone());
+    let mut gone = ClientGone { answered: false };
     let max_bytes = s.limits.max_response_bytes;
     metrics::gauge!(metric::IN_FLIGHT).increment(1.0);
     // The permits move into the blocking task, so a request past its deadline still counts
@@ -610,7 +636,10 @@ async fn predict_inner(s: &Arc<AppState>, req: axum::extract::Request) -> Result
     });
     // The workers stop themselves at the deadline; this is the backstop if one cannot.
     let backstop = Duration::from_millis(s.args.deadline_ms) + Duration::from_millis(250);
-    let body = match tokio::time::timeout(backstop, job).await {
+    let finished = tokio::time::timeout(backstop, job).await;
+    // Whatever it was, the client is still here to be answered.
+    gone.answered = true;
+    let body = match finished {
         Err(_) => return Err(Error::DeadlineExceeded(s.args.deadline_ms)),
         Ok(Err(join)) => return Err(Error::Inference(format!("worker failed: {join}"))),
         Ok(Ok(Err(Error::Cancelled))) => return Err(Error::DeadlineExceeded(s.args.deadline_ms)),
